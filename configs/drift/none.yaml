@@ -1,0 +1,4 @@
+defaults:
+  - drift_schema
+  - _self_
+kind: none

@@ -1,0 +1,9 @@
+# The scleral-force study's drift: random XY stage moves within +-0.5 mm per axis.
+defaults:
+  - drift_schema
+  - _self_
+kind: random
+amplitude_mm: 0.5
+n_moves: 1
+move_duration_s: [0.6, 1.5]
+window_s: [1.0, 4.0]

@@ -1,0 +1,335 @@
+"""Configuration schemas of the simulated world.
+
+Each dataclass backs one Hydra config group (``configs/eye``, ``configs/camera``, ...) and has a
+``validate(prefix)`` that checks every value once, early, raising :class:`ConfigError` with the
+dotted field name, the value and what would be valid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from retnav.errors import ConfigError
+
+EYE_KINDS = ("open_sky", "intact")
+DRIFT_KINDS = ("none", "random", "custom")
+
+
+def _positive(prefix: str, name: str, value: Any, unit: str = "") -> None:
+    if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{prefix}{name}", value, f"a positive finite number{unit}")
+
+
+def _nonneg(prefix: str, name: str, value: Any, unit: str = "") -> None:
+    if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise ConfigError(f"{prefix}{name}", value, f"a non-negative finite number{unit}")
+
+
+def _range(prefix: str, name: str, value: Any, lo: float, hi: float, unit: str = "") -> None:
+    ok = isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi
+    if not ok:
+        raise ConfigError(f"{prefix}{name}", value, f"a number in [{lo}, {hi}]{unit}")
+
+
+def _pair(prefix: str, name: str, value: Any, positive: bool = True, unit: str = "") -> None:
+    vals = list(value) if isinstance(value, list | tuple) else None
+    if vals is None or len(vals) != 2 or not all(isinstance(v, int | float) for v in vals):
+        raise ConfigError(f"{prefix}{name}", value, f"a pair [low, high]{unit}")
+    if vals[0] > vals[1] or (positive and vals[0] <= 0):
+        raise ConfigError(
+            f"{prefix}{name}", value, f"low <= high{' and low > 0' if positive else ''}{unit}"
+        )
+
+
+def _vec3(prefix: str, name: str, value: Any, unit: str = "") -> None:
+    vals = list(value) if isinstance(value, list | tuple) else None
+    if vals is None or len(vals) != 3 or not all(
+        isinstance(v, int | float) and math.isfinite(v) for v in vals
+    ):
+        raise ConfigError(f"{prefix}{name}", value, f"three finite numbers [x, y, z]{unit}")
+
+
+@dataclass
+class LightConfig:
+    """The light pipe: a small disc source inside the eye, fixed in the eye frame.
+
+    ``position_mm`` is in the eye frame (origin at the posterior pole, z up); the light points at
+    ``target_mm``. Its aperture radius sets the penumbra of the needle's shadow.
+    """
+
+    position_mm: list[float] = field(default_factory=lambda: [6.0, 0.5, 7.5])
+    target_mm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    aperture_radius_mm: float = 0.2
+    intensity: float = 1.0
+    cone_half_angle_deg: float = 35.0
+    ambient: float = 0.25
+
+    def validate(self, prefix: str = "eye.light.") -> None:
+        _vec3(prefix, "position_mm", self.position_mm, " mm")
+        _vec3(prefix, "target_mm", self.target_mm, " mm")
+        _positive(prefix, "aperture_radius_mm", self.aperture_radius_mm, " mm")
+        _nonneg(prefix, "intensity", self.intensity)
+        _range(prefix, "cone_half_angle_deg", self.cone_half_angle_deg, 1.0, 89.0, " deg")
+        _range(prefix, "ambient", self.ambient, 0.0, 1.0)
+
+
+@dataclass
+class OpticsConfig:
+    """What lies between the retina and the camera: open sky (nothing) or cornea + lens.
+
+    Haze and blur grow linearly with the minutes since preparation, as the cornea clouds.
+    """
+
+    mm_per_px: float = 0.025
+    k1: float = 0.0
+    k2: float = 0.0
+    haze: float = 0.0
+    haze_per_min: float = 0.0
+    blur_px: float = 0.0
+    blur_px_per_min: float = 0.0
+    contrast: float = 1.0
+    floaters: int = 0
+    vignette_radius: float = 0.0  # fraction of the image diagonal; 0 = none
+    minutes_since_preparation: float = 0.0
+
+    def validate(self, prefix: str = "eye.optics.") -> None:
+        _positive(prefix, "mm_per_px", self.mm_per_px, " mm/px")
+        _range(prefix, "k1", self.k1, -0.5, 0.5)
+        _range(prefix, "k2", self.k2, -0.5, 0.5)
+        _range(prefix, "haze", self.haze, 0.0, 0.9)
+        _nonneg(prefix, "haze_per_min", self.haze_per_min, " per min")
+        _nonneg(prefix, "blur_px", self.blur_px, " px")
+        _nonneg(prefix, "blur_px_per_min", self.blur_px_per_min, " px per min")
+        _range(prefix, "contrast", self.contrast, 0.05, 1.0)
+        if not isinstance(self.floaters, int) or self.floaters < 0:
+            raise ConfigError(f"{prefix}floaters", self.floaters, "a non-negative integer")
+        _range(prefix, "vignette_radius", self.vignette_radius, 0.0, 2.0)
+        _nonneg(prefix, "minutes_since_preparation", self.minutes_since_preparation, " min")
+
+    def haze_at(self, minutes: float) -> float:
+        """Haze fraction in [0, 0.9] after ``minutes`` since preparation."""
+        return min(0.9, self.haze + self.haze_per_min * minutes)
+
+    def blur_at(self, minutes: float) -> float:
+        """Corneal blur (Gaussian sigma, px) after ``minutes`` since preparation."""
+        return self.blur_px + self.blur_px_per_min * minutes
+
+
+@dataclass
+class EyeConfig:
+    """A procedural porcine eye, drawn from ``seed``.
+
+    Eye frame: origin at the lowest point of the untilted retinal bowl (the posterior pole),
+    z up toward the microscope. Lengths in mm, angles in degrees.
+    """
+
+    kind: str = "open_sky"
+    seed: int = 0
+    axial_length_mm: float = 24.0
+    semi_axes_mm: list[float] = field(default_factory=lambda: [10.5, 12.5])
+    tilt_max_deg: float = 4.0
+    n_bumps: int = 14
+    n_folds: int = 3
+    bump_height_mm: float = 0.1
+    bump_width_mm: list[float] = field(default_factory=lambda: [0.5, 3.0])
+    vessel_width_mm: list[float] = field(default_factory=lambda: [0.05, 0.3])
+    disc_offset_mm: list[float] = field(default_factory=lambda: [-3.5, 2.5])
+    disc_radius_mm: float = 0.9
+    limbus_radius_mm: float = 6.5
+    incision_behind_limbus_mm: float = 3.5
+    incision_azimuth_deg: float = -100.0
+    texture_mm_per_px: float = 0.0125
+    extent_mm: list[float] = field(default_factory=lambda: [10.5, 8.5])
+    light: LightConfig = field(default_factory=LightConfig)
+    optics: OpticsConfig = field(default_factory=OpticsConfig)
+
+    def validate(self, prefix: str = "eye.") -> None:
+        if self.kind not in EYE_KINDS:
+            raise ConfigError(f"{prefix}kind", self.kind, f"one of {', '.join(EYE_KINDS)}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"{prefix}seed", self.seed, "a non-negative integer")
+        _range(prefix, "axial_length_mm", self.axial_length_mm, 15.0, 35.0, " mm")
+        _pair(prefix, "semi_axes_mm", self.semi_axes_mm, unit=" mm")
+        lo, hi = self.semi_axes_mm
+        if not 5.0 <= lo <= hi <= 20.0:
+            raise ConfigError(
+                f"{prefix}semi_axes_mm", self.semi_axes_mm, "a range within [5, 20] mm"
+            )
+        _range(prefix, "tilt_max_deg", self.tilt_max_deg, 0.0, 20.0, " deg")
+        for name in ("n_bumps", "n_folds"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ConfigError(f"{prefix}{name}", v, "a non-negative integer")
+        _range(prefix, "bump_height_mm", self.bump_height_mm, 0.0, 0.5, " mm")
+        _pair(prefix, "bump_width_mm", self.bump_width_mm, unit=" mm")
+        _pair(prefix, "vessel_width_mm", self.vessel_width_mm, unit=" mm")
+        _pair(prefix, "disc_offset_mm", self.disc_offset_mm, positive=False, unit=" mm")
+        _positive(prefix, "disc_radius_mm", self.disc_radius_mm, " mm")
+        _range(prefix, "limbus_radius_mm", self.limbus_radius_mm, 3.0, 9.0, " mm")
+        _range(prefix, "incision_behind_limbus_mm", self.incision_behind_limbus_mm, 1.0, 8.0)
+        _range(prefix, "incision_azimuth_deg", self.incision_azimuth_deg, -360.0, 360.0)
+        _range(prefix, "texture_mm_per_px", self.texture_mm_per_px, 0.002, 0.05, " mm/px")
+        ext = self.extent_mm
+        if (
+            not isinstance(ext, list | tuple)
+            or len(ext) != 2
+            or not all(isinstance(e, int | float) and 2.0 <= e <= 12.0 for e in ext)
+        ):
+            raise ConfigError(f"{prefix}extent_mm", ext, "[half-width x, half-width y] in [2, 12]")
+        self.light.validate(prefix + "light.")
+        self.optics.validate(prefix + "optics.")
+
+
+@dataclass
+class CameraConfig:
+    """The fixed top-down microscope camera (robot frame, looking along -z).
+
+    ``height_mm`` is the camera centre's height above the robot origin; magnification comes from
+    the eye kind's optics (``eye.optics.mm_per_px`` at z = 0).
+    """
+
+    width: int = 640
+    height: int = 480
+    height_mm: float = 150.0
+    focus_z_mm: float = 0.0
+    dof_blur_px_per_mm: float = 0.6
+    noise_std: float = 1.5
+    exposure: float = 1.3
+    noise_bank: int = 12
+
+    def validate(self, prefix: str = "camera.") -> None:
+        for name, lo, hi in (("width", 32, 4096), ("height", 32, 4096)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or not lo <= v <= hi:
+                raise ConfigError(f"{prefix}{name}", v, f"an integer in [{lo}, {hi}] px")
+        _range(prefix, "height_mm", self.height_mm, 30.0, 1000.0, " mm")
+        _range(prefix, "focus_z_mm", self.focus_z_mm, -10.0, 20.0, " mm")
+        _nonneg(prefix, "dof_blur_px_per_mm", self.dof_blur_px_per_mm, " px/mm")
+        _range(prefix, "noise_std", self.noise_std, 0.0, 30.0, " DN")
+        _range(prefix, "exposure", self.exposure, 0.1, 4.0)
+        if not isinstance(self.noise_bank, int) or not 1 <= self.noise_bank <= 64:
+            raise ConfigError(f"{prefix}noise_bank", self.noise_bank, "an integer in [1, 64]")
+
+
+@dataclass
+class RobotConfig:
+    """SHER-like tool-tip robot: limits, integration rate, encoder noise."""
+
+    v_max_mm_s: float = 3.0
+    w_max_rad_s: float = 0.3
+    a_max_mm_s2: float = 10.0
+    alpha_max_rad_s2: float = 1.0
+    sim_rate_hz: float = 1000.0
+    control_rate_hz: float = 15.0
+    encoder_noise_mm: float = 0.001
+    encoder_noise_rad: float = 0.0002
+    needle_radius_mm: float = 0.05
+    bevel_length_mm: float = 0.25
+
+    def validate(self, prefix: str = "robot.") -> None:
+        for name in ("v_max_mm_s", "w_max_rad_s", "a_max_mm_s2", "alpha_max_rad_s2"):
+            _positive(prefix, name, getattr(self, name))
+        _range(prefix, "sim_rate_hz", self.sim_rate_hz, 1000.0, 100000.0, " Hz (>= 1 kHz)")
+        _range(prefix, "control_rate_hz", self.control_rate_hz, 1.0, self.sim_rate_hz, " Hz")
+        _nonneg(prefix, "encoder_noise_mm", self.encoder_noise_mm, " mm")
+        _nonneg(prefix, "encoder_noise_rad", self.encoder_noise_rad, " rad")
+        _range(prefix, "needle_radius_mm", self.needle_radius_mm, 0.005, 0.5, " mm")
+        _range(prefix, "bevel_length_mm", self.bevel_length_mm, 0.0, 2.0, " mm")
+
+
+@dataclass
+class DriftConfig:
+    """Head drift through the XYZ stage under the eye (moves in x and y, robot frame).
+
+    ``random``: ``n_moves`` moves to targets drawn uniformly in +-``amplitude_mm`` per axis, each a
+    minimum-jerk move of ``move_duration_s``, starting at random times in ``window_s``.
+    ``custom``: ``waypoints`` = [[t_start_s, x_mm, y_mm], ...], one move per waypoint.
+    """
+
+    kind: str = "none"
+    amplitude_mm: float = 0.25
+    n_moves: int = 1
+    move_duration_s: list[float] = field(default_factory=lambda: [0.6, 1.5])
+    window_s: list[float] = field(default_factory=lambda: [1.0, 4.0])
+    waypoints: list[list[float]] = field(default_factory=list)
+    seed: int = 0
+
+    def validate(self, prefix: str = "drift.") -> None:
+        if self.kind not in DRIFT_KINDS:
+            raise ConfigError(f"{prefix}kind", self.kind, f"one of {', '.join(DRIFT_KINDS)}")
+        _range(prefix, "amplitude_mm", self.amplitude_mm, 0.0, 3.0, " mm")
+        if not isinstance(self.n_moves, int) or not 0 <= self.n_moves <= 100:
+            raise ConfigError(f"{prefix}n_moves", self.n_moves, "an integer in [0, 100]")
+        _pair(prefix, "move_duration_s", self.move_duration_s, unit=" s")
+        _pair(prefix, "window_s", self.window_s, positive=False, unit=" s")
+        for i, wp in enumerate(self.waypoints):
+            if not isinstance(wp, list | tuple) or len(wp) != 3:
+                raise ConfigError(f"{prefix}waypoints[{i}]", wp, "[t_start_s, x_mm, y_mm]")
+        if self.kind == "custom" and not self.waypoints:
+            raise ConfigError(f"{prefix}waypoints", self.waypoints, "at least one waypoint")
+
+
+@dataclass
+class ScleraConfig:
+    """The sclera at the incision as a spring-damper on the shaft's offset from the port.
+
+    Stiffness 100 mN/mm puts the paper's figures in range: the 115 mN safe limit is a 1.15 mm
+    lateral displacement of the port, and a +-0.5 mm head drift compensated late gives tens of mN.
+    """
+
+    stiffness_mN_per_mm: float = 100.0
+    damping_mN_s_per_mm: float = 2.0
+    noise_mN: float = 0.5
+    safe_limit_mN: float = 115.0
+
+    def validate(self, prefix: str = "sclera.") -> None:
+        _positive(prefix, "stiffness_mN_per_mm", self.stiffness_mN_per_mm, " mN/mm")
+        _nonneg(prefix, "damping_mN_s_per_mm", self.damping_mN_s_per_mm, " mN s/mm")
+        _nonneg(prefix, "noise_mN", self.noise_mN, " mN")
+        _positive(prefix, "safe_limit_mN", self.safe_limit_mN, " mN")
+
+
+@dataclass
+class WorldConfig:
+    """Everything the :class:`retnav.sim.world.World` is built from."""
+
+    eye: EyeConfig = field(default_factory=EyeConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    drift: DriftConfig = field(default_factory=DriftConfig)
+    sclera: ScleraConfig = field(default_factory=ScleraConfig)
+
+    def validate(self) -> WorldConfig:
+        self.eye.validate()
+        self.camera.validate()
+        self.robot.validate()
+        self.drift.validate()
+        self.sclera.validate()
+        return self
+
+
+def intact_eye_config(**overrides: Any) -> EyeConfig:
+    """The defaults of ``configs/eye/intact.yaml`` as a dataclass (for code and tests)."""
+    cfg = EyeConfig(
+        kind="intact",
+        incision_azimuth_deg=-80.0,
+        light=LightConfig(position_mm=[-6.0, 0.5, 7.5], intensity=1.6, ambient=0.12),
+        optics=OpticsConfig(
+            mm_per_px=0.022,
+            k1=-0.12,
+            k2=0.02,
+            haze=0.10,
+            haze_per_min=0.004,
+            blur_px=0.7,
+            blur_px_per_min=0.02,
+            contrast=0.8,
+            floaters=7,
+            vignette_radius=0.62,
+            minutes_since_preparation=20.0,
+        ),
+    )
+    for k, v in overrides.items():
+        setattr(cfg, k, v)
+    return cfg
