@@ -104,7 +104,14 @@ class Eye:
         self.height_grid = Grid(-ex, -ey, HEIGHT_STEP_MM, n_x, n_y)
         self._bumps = self._draw_bumps(rng)
         gx, gy = self.height_grid.coords()
-        self.height = (self._ellipsoid_z(gx, gy) + self._bump_field(gx, gy)).astype(np.float64)
+        self._bump_scale = 1.0
+        bumps = self._bump_field(gx, gy)
+        # Overlapping bumps must not exceed the configured height anywhere.
+        peak = float(np.abs(bumps).max()) if bumps.size else 0.0
+        if peak > cfg.bump_height_mm > 0:
+            self._bump_scale = cfg.bump_height_mm / peak
+            bumps *= self._bump_scale
+        self.height = (self._ellipsoid_z(gx, gy) + bumps).astype(np.float64)
         gy_grad, gx_grad = np.gradient(self.height, HEIGHT_STEP_MM)
         # Height and its slopes in one grid, so a ray step costs one interpolation.
         self._h_and_slopes = np.stack([self.height, gx_grad, gy_grad], axis=-1)
@@ -168,7 +175,7 @@ class Eye:
             u = (x - bx) * c + (y - by) * s
             v = -(x - bx) * s + (y - by) * c
             out += h * np.exp(-0.5 * ((u / s_along) ** 2 + (v / s_across) ** 2))
-        return out
+        return out * self._bump_scale
 
     def surface_z(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """z (mm, eye frame) of the retina above eye-frame (x, y) mm; shapes broadcast."""

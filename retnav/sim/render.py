@@ -280,8 +280,8 @@ class Renderer:
         pts = np.atleast_2d(points) - off
         hit, ok = self.eye.intersect(np.broadcast_to(light, pts.shape), pts - light)
         # The shadow lies beyond the occluder: the hit must be farther than the point itself.
-        beyond = np.einsum("ij,ij->i", hit - light, pts - light) >= np.einsum(
-            "ij,ij->i", pts - light, pts - light
+        beyond = np.einsum("ij,ij->i", hit - light, pts - light) >= (
+            np.einsum("ij,ij->i", pts - light, pts - light) - 1e-6
         )
         return hit + off, ok & beyond
 

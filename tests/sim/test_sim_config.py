@@ -1,0 +1,30 @@
+import pytest
+from hydra.errors import MissingConfigException
+
+from retnav.configs import load
+from retnav.errors import ConfigError
+
+
+def test_real_configs_compose_for_both_eye_kinds():
+    for kind in ("open_sky", "intact"):
+        app = load("render", [f"eye={kind}", "eye.seed=3", "tip.clearance_mm=0.5"])
+        assert app.eye.kind == kind and app.eye.seed == 3
+        assert app.world_config().eye.optics.mm_per_px > 0
+
+
+def test_unknown_eye_option_lists_the_valid_ones():
+    with pytest.raises(MissingConfigException) as err:
+        load("render", ["eye=closed_sky"])
+    assert "open_sky" in str(err.value) and "intact" in str(err.value)
+
+
+def test_unknown_eye_kind_value_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"eye.kind='foo'.*open_sky, intact"):
+        load("render", ["eye.kind=foo"])
+
+
+def test_negative_radius_is_a_config_error():
+    with pytest.raises(ConfigError, match="eye.semi_axes_mm"):
+        load("render", ["eye.semi_axes_mm=[-2.0,11.0]"])
+    with pytest.raises(ConfigError, match="robot.needle_radius_mm"):
+        load("render", ["robot.needle_radius_mm=-0.05"])

@@ -1,0 +1,123 @@
+import numpy as np
+import pytest
+from simhelpers import make_world, place
+
+from retnav.dynamics import TipDynamics, TipState, so3_exp
+from retnav.sim.config import DriftConfig, RobotConfig, ScleraConfig
+from retnav.sim.robot import Robot
+from retnav.sim.sclera import Sclera
+from retnav.sim.stage import Stage
+from retnav.sim.world import rcm_orientation
+
+
+def test_robot_substeps_equal_the_planner_model():
+    robot = Robot(RobotConfig(), np.random.default_rng(0))
+    x0 = TipState(np.array([0.1, 0.2, 3.0]), so3_exp(np.array([0.1, -0.2, 0.3])),
+                  np.array([0.5, -0.3, -1.0]), np.array([0.02, 0.01, -0.03]))
+    robot.reset(x0)
+    u = np.array([1.0, -2.0, 0.5, 0.2, -0.1, 0.05])
+    trace = robot.advance(u, 0.0)
+    model = TipDynamics(robot.dt_sub)
+    x = x0
+    for _ in range(robot.n_sub):
+        x = model.step(x, u)
+    s = robot.state
+    assert robot.n_sub >= 66 and 1.0 / robot.dt_sub >= 1000.0
+    assert np.allclose(s.p, x.p, atol=1e-12) and np.allclose(s.v, x.v, atol=1e-12)
+    assert np.allclose(s.R, x.R, atol=1e-12) and np.allclose(s.w, x.w, atol=1e-12)
+    assert np.allclose(trace.p[-1], x.p) and trace.t[-1] == pytest.approx(1 / 15)
+
+
+def test_robot_respects_limits():
+    cfg = RobotConfig()
+    robot = Robot(cfg, np.random.default_rng(0))
+    robot.reset(TipState(np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3)))
+    for _ in range(30):
+        robot.advance(np.array([100.0, 0, 0, 0, 50.0, 0]), 0.0)
+        assert np.linalg.norm(robot.state.v) <= cfg.v_max_mm_s + 1e-9
+        assert np.linalg.norm(robot.state.w) <= cfg.w_max_rad_s + 1e-9
+
+
+def test_scleral_force_zero_on_rcm_and_linear_in_offset():
+    sclera = Sclera(ScleraConfig(noise_mN=0.0, damping_mN_s_per_mm=0.0), np.random.default_rng(0))
+    p_s = np.array([0.0, -9.0, 19.0])
+    tip = np.array([0.2, 0.1, 1.0])
+    axis = (tip - p_s) / np.linalg.norm(tip - p_s)
+    t = np.array([0.0, 0.001])
+    f0 = sclera.forces(t, np.stack([tip, tip]), np.stack([axis, axis]), np.stack([p_s, p_s]))
+    assert np.abs(f0).max() < 1e-9
+    perp = np.cross(axis, [0, 0, 1.0])
+    perp /= np.linalg.norm(perp)
+    mags = []
+    for d in (0.05, 0.1, 0.2, 0.4):
+        sclera.reset()
+        p = tip + d * perp  # axis kept: the shaft line misses the port by d
+        f = sclera.forces(t, np.stack([p, p]), np.stack([axis, axis]), np.stack([p_s, p_s]))
+        mags.append(np.linalg.norm(f[-1]))
+    k = ScleraConfig().stiffness_mN_per_mm
+    assert np.allclose(mags, k * np.array([0.05, 0.1, 0.2, 0.4]), rtol=1e-9)
+
+
+def test_force_reading_is_in_the_tool_frame():
+    sclera = Sclera(ScleraConfig(noise_mN=0.0), np.random.default_rng(0))
+    R = rcm_orientation(np.array([0, 0, 1.0]), np.array([0, -9, 19.0]))
+    f = 10.0 * R[:, 0]
+    assert np.allclose(sclera.reading(f, R), [10.0, 0.0])
+
+
+def test_world_reports_force_contact_and_clearance():
+    w = make_world("open_sky", seed=2)
+    place(w, 0.3)
+    info = w.step(np.zeros(6))
+    assert info.force_max_mN < 1e-6 + 0.0 and not info.contact
+    assert info.clearance_mm == pytest.approx(0.3, abs=0.01)
+    # Drive straight down at 1 mm/s for a second: contact must be logged.
+    for _ in range(15):
+        info = w.step(np.array([0, 0, -10.0, 0, 0, 0]))
+    assert w.log.hit and w.log.min_clearance_mm < 0
+    assert w.log.max_penetration_mm > 0
+
+
+def test_drift_moves_incision_and_creates_force():
+    drift = DriftConfig(kind="custom", waypoints=[[0.1, 0.3, 0.0]], move_duration_s=[0.5, 0.5])
+    w = make_world("open_sky", seed=2)
+    w.stage = Stage(drift)
+    place(w, 1.0)
+    p_s0 = w.incision.copy()
+    forces = [w.step(np.zeros(6)).force_max_mN for _ in range(15)]
+    assert np.allclose(w.incision - p_s0, [0.3, 0.0, 0.0], atol=1e-9)
+    k = w.cfg.sclera.stiffness_mN_per_mm
+    # The port moved 0.3 mm; the shaft did not: force ~ k * perpendicular part of 0.3 mm.
+    a = w.state.axis
+    e = np.array([0.3, 0, 0]) - (np.array([0.3, 0, 0]) @ a) * a
+    assert forces[-1] == pytest.approx(k * np.linalg.norm(e), rel=0.02)
+    assert forces[0] < forces[-1]
+
+
+def test_stage_is_smooth_and_bounded():
+    st = Stage(DriftConfig(kind="random", amplitude_mm=0.25, n_moves=3, seed=4))
+    t = np.linspace(0, 10, 2001)
+    o = st.offsets(t)
+    assert np.all(np.abs(o[:, :2]) <= 0.25 + 1e-12) and np.all(o[:, 2] == 0)
+    v = np.diff(o, axis=0) / np.diff(t)[:, None]
+    assert np.max(np.abs(np.diff(v, axis=0))) < 0.05  # no jumps in velocity
+    assert np.allclose(st.offset(5.5), st.offsets(np.array([5.5]))[0])
+
+
+def test_rcm_orientation_passes_through_the_port():
+    p, p_s = np.array([0.5, 0.2, 1.0]), np.array([-1.0, -9.0, 19.8])
+    R = rcm_orientation(p, p_s)
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1)
+    e = (p_s - p) - ((p_s - p) @ R[:, 2]) * R[:, 2]
+    assert np.linalg.norm(e) < 1e-12
+    assert (p - p_s) @ R[:, 2] > 0  # axis points from the handle toward the tip
+
+
+def test_true_vectors_point_from_tip_to_hover_goal():
+    w = make_world("open_sky", seed=2)
+    place(w, 2.0)
+    uv = np.array([[320.0, 240.0], [300.0, 260.0]])
+    d = w.true_vectors(uv, hover_mm=0.05)
+    goals = w.state.p + d
+    assert np.allclose(w.project(goals), uv, atol=2.5)  # hover along the normal: ~1-2 px
+    assert np.allclose(w.clearance(goals), 0.05, atol=1e-3)
