@@ -17,6 +17,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from retnav.data.config import CollectConfig, PrepareConfig
 from retnav.errors import ConfigError, RetnavError
 from retnav.sim.config import (
     CameraConfig,
@@ -79,6 +80,46 @@ class RenderApp(WorldApp):
         return self
 
 
+@dataclass
+class CollectApp(WorldApp):
+    """``retnav-collect``: record shards (``stage=collect``), build the cache (``prepare``), or
+    both (``all``). Shards go to ``output_dir/<eye kind>/eye_<seed>.mcap``; the cache to
+    ``cache_dir`` (default ``output_dir/cache/<eye kind>``)."""
+
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    prepare: PrepareConfig = field(default_factory=PrepareConfig)
+    output_dir: str = "data/recordings"
+    cache_dir: str | None = None
+    stage: str = "collect"
+
+    def validate(self) -> CollectApp:
+        self.world_config()
+        self.collect.validate()
+        self.prepare.validate()
+        if self.stage not in ("collect", "prepare", "all"):
+            raise ConfigError("stage", self.stage, "one of collect, prepare, all")
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder path")
+        return self
+
+    @property
+    def resolved_cache_dir(self) -> str:
+        return self.cache_dir or str(Path(self.output_dir) / "cache" / self.eye.kind)
+
+
+@dataclass
+class PrepareApp:
+    """``retnav-prepare input_dir=DIR output_dir=CACHE``: the training cache alone."""
+
+    input_dir: str = "data/recordings/open_sky"
+    output_dir: str = "data/cache/open_sky"
+    prepare: PrepareConfig = field(default_factory=PrepareConfig)
+
+    def validate(self) -> PrepareApp:
+        self.prepare.validate()
+        return self
+
+
 def register() -> ConfigStore:
     """Store every schema in Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
@@ -88,6 +129,8 @@ def register() -> ConfigStore:
     cs.store(group="drift", name="drift_schema", node=DriftConfig)
     cs.store(group="sclera", name="sclera_schema", node=ScleraConfig)
     cs.store(name="render_schema", node=RenderApp)
+    cs.store(name="collect_schema", node=CollectApp)
+    cs.store(name="prepare_schema", node=PrepareApp)
     try:  # stages that are present register their own groups
         from retnav.model.config import register_configs
 

@@ -232,9 +232,16 @@ class World:
         log.history.append(info)
         return info
 
-    def render(self, noise: bool = True) -> np.ndarray:
-        """The current microscope frame, RGB uint8 (H, W, 3)."""
+    def render(self, noise: bool = True, minutes: float | None = None) -> np.ndarray:
+        """The current microscope frame, RGB uint8 (H, W, 3).
+
+        ``minutes`` overrides the minutes since preparation (haze, corneal blur).
+        """
         s = self.robot.state
         return self.renderer.render(
-            s.p, s.axis, self.offset, self.minutes, self.camera_rng if noise else None
+            s.p,
+            s.axis,
+            self.offset,
+            self.minutes if minutes is None else minutes,
+            self.camera_rng if noise else None,
         )

@@ -1,0 +1,267 @@
+"""The training cache: what training reads fast, written once from the MCAP recordings.
+
+Layout of a cache folder (memory-mappable ``.npy`` arrays plus a manifest)::
+
+    images.npy    (N, S, S, 3) uint8 RGB, resized to the network input
+    goal_px.npy   (N, 2) float32 px in the resized image (u right, v down)
+    d.npy         (N, 3) float32 mm, d = goal - tip, robot frame
+    y.npy         (N, 3) int64 bin indices (-1 where out of range)
+    in_range.npy  (N,) bool
+    traj_id.npy   (N,) int64, unique across the cache
+    eye_id.npy    (N,) int64, the eye's seed
+    clearance.npy (N,) float32 mm, the tip's true clearance
+    manifest.json schema version, bin spec, image size, sources and their SHA-256, counts
+
+It is written to ``<dir>.tmp`` and renamed when complete. Loading checks the manifest against
+what the caller expects and says what differs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+import retnav
+from retnav.data.bins import BinSpec
+from retnav.data.config import PrepareConfig
+from retnav.data.labels import bin_labels, trajectory_labels
+from retnav.data.mcap_io import iter_recordings, read_recording
+from retnav.data.transforms import resize_frame, scale_goal_px
+from retnav.errors import DataError
+
+CACHE_SCHEMA_VERSION = 1
+ARRAYS = ("images", "goal_px", "d", "y", "in_range", "traj_id", "eye_id", "clearance")
+
+
+def sha256_file(path: str, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sources(inputs: str | list[str]) -> list[str]:
+    paths: list[str] = []
+    for item in [inputs] if isinstance(inputs, str) else inputs:
+        if os.path.isdir(item):
+            paths.extend(iter_recordings(item))
+        elif os.path.isfile(item):
+            paths.append(item)
+        else:
+            raise DataError(f"{item}: no such recording or folder")
+    if not paths:
+        raise DataError(f"{inputs}: no .mcap recordings found")
+    return paths
+
+
+def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> dict[str, Any]:
+    """Build the cache at ``out_dir`` from recordings (files or folders). Returns the manifest.
+
+    Bad recordings (truncated, corrupt, missing channels) are skipped and listed in the
+    manifest's ``bad_sources``; if none is usable, a :class:`DataError` lists them all.
+    """
+    cfg.validate()
+    spec = cfg.bin_spec()
+    paths = _sources(inputs)
+    good, bad = [], []
+    for p in paths:  # pass 1: states only, to size the arrays and find the bad files
+        try:
+            rec = read_recording(p, with_images=False)
+            if not rec.states:
+                raise DataError(f"{p}: the recording holds no frames")
+            good.append((p, rec))
+        except DataError as exc:
+            bad.append({"path": p, "error": str(exc)})
+    if not good:
+        raise DataError("no usable recording; problems:\n  " + "\n  ".join(b["error"] for b in bad))
+    n_total = sum(len(r.states) for _, r in good)
+    s = cfg.image_size
+    tmp = out_dir.rstrip("/") + ".tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    mm = np.lib.format.open_memmap
+    arr = {
+        "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n_total, s, s, 3)),
+        "goal_px": np.zeros((n_total, 2), np.float32),
+        "d": np.zeros((n_total, 3), np.float32),
+        "y": np.zeros((n_total, 3), np.int64),
+        "in_range": np.zeros(n_total, bool),
+        "traj_id": np.zeros(n_total, np.int64),
+        "eye_id": np.zeros(n_total, np.int64),
+        "clearance": np.zeros(n_total, np.float32),
+    }
+    sources, reports = [], []
+    row, traj_base = 0, 0
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_total, desc="prepare", unit="frame", dynamic_ncols=True)
+    for p, _rec_states in good:
+        try:
+            rec = read_recording(p, with_images=True)
+        except DataError as exc:  # changed or damaged between the passes
+            bad.append({"path": p, "error": str(exc)})
+            continue
+        meta = rec.metadata
+        src_hw = (int(meta["camera"]["height"]), int(meta["camera"]["width"]))
+        eye_seed = int(meta["retnav"]["eye_seed"])
+        states = rec.states
+        traj = np.array([st["traj"] for st in states])
+        tips = np.array([st["tip_p"] for st in states], float)
+        n = len(states)
+        d = np.zeros((n, 3))
+        goal = np.zeros((n, 2))
+        goal_by_traj = {e["traj"]: e["goal_px"] for e in rec.events if e["event"] == "end"}
+        for t in np.unique(traj):
+            sel = np.flatnonzero(traj == t)
+            d[sel] = trajectory_labels(tips[sel])
+            if int(t) not in goal_by_traj:
+                raise DataError(f"{p}: trajectory {t} has no end event with its goal")
+            goal[sel] = goal_by_traj[int(t)]
+        idx, ok, report = bin_labels(d, spec)
+        reports.append(report)
+        sl = slice(row, row + n)
+        for i, img in enumerate(rec.images):
+            bgr = cv2.imdecode(np.frombuffer(img, np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise DataError(f"{p}: frame {i} does not decode as {rec.fmt[i]}")
+            arr["images"][row + i] = resize_frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), s)
+            if bar is not None and i % 50 == 49:
+                bar.update(50)
+        if bar is not None:
+            bar.update(n % 50)
+        arr["goal_px"][sl] = scale_goal_px(goal, src_hw, s)
+        arr["d"][sl] = d
+        arr["y"][sl] = idx
+        arr["in_range"][sl] = ok
+        _, inv = np.unique(traj, return_inverse=True)
+        arr["traj_id"][sl] = traj_base + inv
+        traj_base += int(inv.max()) + 1
+        arr["eye_id"][sl] = eye_seed
+        arr["clearance"][sl] = [st["clearance_mm"] for st in states]
+        sources.append(
+            {
+                "path": os.path.abspath(p),
+                "sha256": sha256_file(p),
+                "n_frames": n,
+                "eye_kind": meta["retnav"]["eye_kind"],
+                "eye_seed": eye_seed,
+                "config_hash": meta["retnav"]["config_hash"],
+                "src_hw": list(src_hw),
+            }
+        )
+        row += n
+    if bar is not None:
+        bar.close()
+    arr["images"].flush()
+    del arr["images"]
+    for name, a in arr.items():
+        np.save(os.path.join(tmp, f"{name}.npy"), a[:row])
+    if row != n_total:  # a file failed in pass 2: shrink the image array to the rows written
+        imgs = np.load(os.path.join(tmp, "images.npy"), mmap_mode="r")[:row]
+        np.save(os.path.join(tmp, "images_trim.npy"), imgs)
+        os.replace(os.path.join(tmp, "images_trim.npy"), os.path.join(tmp, "images.npy"))
+    total = {
+        k: sum(getattr(r, k) for r in reports) for k in ("n", "out_x", "out_y", "out_z", "out_any")
+    }
+    manifest = {
+        "schema_version": CACHE_SCHEMA_VERSION,
+        "package_version": retnav.__version__,
+        "created_unix": time.time(),
+        "image_size": s,
+        "bins": spec.to_dict(),
+        "bins_digest": spec.digest(),
+        "n_samples": row,
+        "n_trajectories": traj_base,
+        "n_eyes": len(sources),
+        "labels": {
+            "n": total["n"],
+            "out_of_range_x": total["out_x"],
+            "out_of_range_y": total["out_y"],
+            "out_of_range_z": total["out_z"],
+            "out_of_range_any": total["out_any"],
+        },
+        "sources": sources,
+        "bad_sources": bad,
+        "config": dataclasses.asdict(cfg),
+    }
+    manifest["digest"] = hashlib.sha256(
+        json.dumps(
+            {k: manifest[k] for k in ("schema_version", "image_size", "bins", "sources")},
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()[:16]
+    with open(os.path.join(tmp, "manifest.json"), "w") as fh:
+        json.dump(manifest, fh, indent=1)
+    if os.path.exists(out_dir):
+        old = out_dir.rstrip("/") + ".old"
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out_dir, old)
+        os.replace(tmp, out_dir)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.makedirs(os.path.dirname(os.path.abspath(out_dir)), exist_ok=True)
+        os.replace(tmp, out_dir)
+    return manifest
+
+
+@dataclass
+class Cache:
+    """A loaded cache: ``arrays[name]`` memory-mapped, ``manifest`` its JSON, ``spec`` bins."""
+
+    path: str
+    manifest: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    spec: BinSpec
+
+    def __len__(self) -> int:
+        return int(self.manifest["n_samples"])
+
+
+def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None = None) -> Cache:
+    """Open a cache; with ``image_size``/``bins``, refuse one that differs, saying how."""
+    mpath = os.path.join(path, "manifest.json")
+    if not os.path.exists(mpath):
+        raise DataError(
+            f"{path}: not a training cache (no manifest.json); build one with "
+            "`retnav-prepare` or `retnav-collect stage=prepare`"
+        )
+    try:
+        with open(mpath) as fh:
+            manifest = json.load(fh)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{mpath}: corrupt manifest ({exc})") from exc
+    diffs = []
+    if manifest.get("schema_version") != CACHE_SCHEMA_VERSION:
+        diffs.append(f"schema_version {manifest.get('schema_version')} != {CACHE_SCHEMA_VERSION}")
+    if image_size is not None and manifest.get("image_size") != image_size:
+        diffs.append(f"image_size {manifest.get('image_size')} != expected {image_size}")
+    spec = BinSpec.from_dict(manifest["bins"])
+    if bins is not None and spec != bins:
+        diffs.append(f"bins {spec.to_dict()} != expected {bins.to_dict()}")
+    if diffs:
+        raise DataError(
+            f"{path}: cache does not match: "
+            + "; ".join(diffs)
+            + ". Rebuild it with the expected settings."
+        )
+    arrays = {}
+    for name in ARRAYS:
+        f = os.path.join(path, f"{name}.npy")
+        if not os.path.exists(f):
+            raise DataError(f"{f}: missing array of the cache")
+        arrays[name] = np.load(f, mmap_mode="r")
+        if len(arrays[name]) != manifest["n_samples"]:
+            raise DataError(f"{f}: {len(arrays[name])} rows, manifest says {manifest['n_samples']}")
+    return Cache(path, manifest, arrays, spec)

@@ -1,0 +1,333 @@
+"""Data collection: the paper's straight-line trajectories, recorded as MCAP shards.
+
+For each eye (seed S, S+1, ...) the needle starts at a random reachable point above the
+retina inside the view and moves in a straight line through the RCM, at a random speed, to a
+random hover point just above the retina; frames and states are recorded at 15 fps. One shard
+(MCAP file) per eye, written atomically; a rerun skips complete shards with the same config
+hash and redoes incomplete ones. Shards run in parallel over local processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+import retnav
+from retnav.data.config import CollectConfig
+from retnav.data.mcap_io import RecordingWriter, read_metadata
+from retnav.errors import DataError, SimulationError
+from retnav.sim.config import WorldConfig
+
+
+@dataclass(frozen=True)
+class PlannedTrajectory:
+    """start, goal (3,) mm robot frame; goal_px (2,) the goal's pixel; speed mm/s; hover mm."""
+
+    start: np.ndarray
+    goal: np.ndarray
+    goal_px: np.ndarray
+    speed: float
+    hover: float
+
+    def positions(self, fps: float) -> np.ndarray:
+        """Tip positions (n, 3) mm at ``fps``, equally spaced from start to goal inclusive."""
+        length = float(np.linalg.norm(self.goal - self.start))
+        n = max(2, int(math.ceil(length / (self.speed / fps))) + 1)
+        s = np.linspace(0.0, 1.0, n)[:, None]
+        return self.start + s * (self.goal - self.start)
+
+
+def plan_trajectory(
+    world: Any, cfg: CollectConfig, rng: np.random.Generator, tries: int = 200
+) -> PlannedTrajectory:
+    """Draw a collision-free, descending, in-view straight line (robot frame, mm)."""
+    cam = world.camera
+    m = cfg.view_margin_px
+    for _ in range(tries):
+        uv = rng.uniform([m, m], [cam.width - 1 - m, cam.height - 1 - m])
+        hover = float(rng.uniform(*cfg.hover_mm))
+        goals, ok = world.goal_points(uv[None], hover)
+        if not ok[0]:
+            continue
+        goal = goals[0]
+        ang = rng.uniform(0, 2 * np.pi)
+        lateral = cfg.max_lateral_mm * math.sqrt(rng.uniform())
+        xy = goal[:2] + lateral * np.array([math.cos(ang), math.sin(ang)])
+        start = np.array([xy[0], xy[1], 0.0])
+        start[2] = float(world.surface_z(xy[None])[0]) + rng.uniform(*cfg.start_clearance_mm)
+        if start[2] < goal[2] + 0.3 or not cam.in_view(cam.project(start), m):
+            continue
+        path = goal + np.linspace(0, 1, 24)[:, None] * (start - goal)
+        if np.min(world.clearance(path[1:])) < 0.5 * cfg.hover_mm[0]:
+            continue
+        speed = float(rng.uniform(*cfg.speed_mm_s))
+        return PlannedTrajectory(start, goal, cam.project(goal), speed, hover)
+    raise SimulationError(f"no valid trajectory found in {tries} tries; relax collect.* ranges")
+
+
+def content_config(cfg: CollectConfig) -> dict[str, Any]:
+    """The collect settings that change a shard's bytes (not workers, progress, eye count)."""
+    c = dataclasses.asdict(cfg)
+    for k in ("workers", "progress", "num_eyes"):
+        c.pop(k)
+    return c
+
+
+def config_hash(world_cfg: WorldConfig, cfg: CollectConfig) -> str:
+    """Stable short hash of everything that changes a shard's content."""
+    c = content_config(cfg)
+    payload = json.dumps({"world": dataclasses.asdict(world_cfg), "collect": c}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def shard_path(output_dir: str, kind: str, seed: int) -> str:
+    return os.path.join(output_dir, kind, f"eye_{seed:04d}.mcap")
+
+
+def shard_is_complete(path: str, digest: str) -> bool:
+    """True when ``path`` is a closed recording made with the same config hash."""
+    if not os.path.exists(path):
+        return False
+    try:
+        meta = read_metadata(path)
+    except DataError:
+        return False
+    return meta.get("retnav", {}).get("config_hash") == digest and "summary" in meta
+
+
+def _encode(frame_rgb: np.ndarray, cfg: CollectConfig) -> bytes:
+    bgr = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2BGR)
+    if cfg.image_format == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+    else:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise DataError("image encoding failed")
+    return buf.tobytes()
+
+
+def record_shard(
+    world_cfg: WorldConfig, cfg: CollectConfig, path: str, digest: str, progress: Any = None
+) -> dict[str, Any]:
+    """Record one eye's trajectories into ``path``; returns counts and timing.
+
+    ``progress``: optional queue receiving (path, trajectories_done, frames_done).
+    """
+    from retnav.sim.world import World
+
+    t_start = time.perf_counter()
+    world = World(world_cfg)
+    eye = world.eye
+    rng = np.random.default_rng(np.random.SeedSequence([world_cfg.eye.seed, 0xC011EC7]))
+    K, dist = world.camera.opencv_model()
+    meta = {
+        "retnav": {
+            "package_version": retnav.__version__,
+            "schema_version": 1,
+            "config_hash": digest,
+            "eye_kind": world_cfg.eye.kind,
+            "eye_seed": world_cfg.eye.seed,
+            "fps": cfg.fps,
+            "image_format": cfg.image_format,
+        },
+        "eye": {
+            "semi_axes_mm": json.dumps(eye.semi_axes.tolist()),
+            "center_mm": json.dumps(eye.center.tolist()),
+            "rotation": json.dumps(eye.rotation.tolist()),
+            "incision_mm": json.dumps(eye.incision.tolist()),
+            "light_mm": json.dumps(eye.light_pos.tolist()),
+            "config": json.dumps(dataclasses.asdict(world_cfg.eye)),
+        },
+        "camera": {
+            "K": json.dumps(K.tolist()),
+            "dist": json.dumps(dist.tolist()),
+            "width": str(world.camera.width),
+            "height": str(world.camera.height),
+            "center_mm": json.dumps(world.camera.center.tolist()),
+            "frame": "camera x = robot x, camera y = -robot y, camera z = -robot z",
+        },
+        "collect": {"config": json.dumps(content_config(cfg))},
+    }
+    writer = RecordingWriter(path, meta)
+    dt = 1.0 / cfg.fps
+    clock_ns = 0
+    n_frames = 0
+    try:
+        writer.write_calibration(0, K, dist, world.camera.width, world.camera.height)
+        base_minutes = world_cfg.eye.optics.minutes_since_preparation
+        for traj in range(cfg.trajectories_per_eye):
+            plan = plan_trajectory(world, cfg, rng)
+            pts = plan.positions(cfg.fps)
+            minutes = base_minutes + traj * cfg.lab_minutes_per_trajectory
+            world.reset(world.rcm_state(pts[0]))
+            writer.write_event(
+                clock_ns,
+                {
+                    "traj": traj,
+                    "event": "start",
+                    "goal_p": plan.goal,
+                    "goal_px": plan.goal_px,
+                    "speed_mm_s": plan.speed,
+                    "hover_mm": plan.hover,
+                    "n_frames": len(pts),
+                    "minutes_since_preparation": minutes,
+                },
+            )
+            for k, p in enumerate(pts):
+                info = world.set_tip(p, dt=dt)
+                t_ns = clock_ns + int(round(k * dt * 1e9))
+                frame = world.render(noise=True, minutes=minutes)
+                s = world.state
+                state = {
+                    "traj": traj,
+                    "frame": k,
+                    "t": k * dt,
+                    "tip_p": s.p,
+                    "tip_R": s.R,
+                    "encoder_p": info.encoder_p,
+                    "offset": world.offset,
+                    "tip_px": world.project(s.p),
+                    "force_xy_mN": info.force_xy,
+                    "force_mN": info.force_max_mN,
+                    "clearance_mm": info.clearance_mm,
+                    "contact": info.contact,
+                }
+                writer.write_frame(
+                    t_ns, _encode(frame, cfg), cfg.image_format, state, s.R, info.encoder_R
+                )
+            n_frames += len(pts)
+            end_ns = clock_ns + int(round((len(pts) - 1) * dt * 1e9))
+            writer.write_event(
+                end_ns,
+                {
+                    "traj": traj,
+                    "event": "end",
+                    "n_frames": len(pts),
+                    "goal_p": plan.goal,
+                    "goal_px": plan.goal_px,
+                },
+            )
+            clock_ns = end_ns + 1_000_000_000
+            if progress is not None:
+                progress.put((path, 1, len(pts)))
+        writer.close({"n_trajectories": cfg.trajectories_per_eye, "n_frames": n_frames})
+    except BaseException:
+        writer.abort()
+        raise
+    return {
+        "path": path,
+        "n_frames": n_frames,
+        "n_trajectories": cfg.trajectories_per_eye,
+        "seconds": time.perf_counter() - t_start,
+        "skipped": False,
+    }
+
+
+def _worker(args: tuple) -> dict[str, Any]:
+    cv2.setNumThreads(1)
+    return record_shard(*args)
+
+
+def collect(
+    world_cfg: WorldConfig,
+    cfg: CollectConfig,
+    output_dir: str,
+    first_seed: int,
+    num_eyes: int | None = None,
+) -> list[dict[str, Any]]:
+    """Record ``num_eyes`` shards (seeds first_seed, first_seed + 1, ...) under output_dir.
+
+    Complete shards with the same config hash are skipped; leftover ``.tmp`` files of a killed
+    run are removed and their shards redone.
+    """
+    cfg.validate()
+    kind = world_cfg.eye.kind
+    n_eyes = cfg.eyes_for(kind) if num_eyes is None else num_eyes
+    jobs, results = [], []
+    for i in range(n_eyes):
+        wc = dataclasses.replace(
+            world_cfg, eye=dataclasses.replace(world_cfg.eye, seed=first_seed + i)
+        )
+        wc.validate()
+        digest = config_hash(wc, cfg)
+        path = shard_path(output_dir, kind, first_seed + i)
+        if os.path.exists(path + ".tmp"):
+            os.remove(path + ".tmp")  # a killed run's partial shard
+        if shard_is_complete(path, digest):
+            results.append({"path": path, "skipped": True, "n_frames": 0, "n_trajectories": 0})
+            continue
+        jobs.append((wc, cfg, path, digest))
+    if not jobs:
+        return results
+    workers = cfg.workers or os.cpu_count() or 1
+    workers = max(1, min(workers, len(jobs)))
+    total = len(jobs) * cfg.trajectories_per_eye
+    bar = _progress(total, cfg.progress, f"collect {kind}")
+    t0 = time.perf_counter()
+    frames = 0
+    if workers == 1:
+        q = _LocalQueue(bar, t0)
+        for job in jobs:
+            results.append(record_shard(*job, progress=q))
+        frames = q.frames
+    else:
+        ctx = mp.get_context("fork")
+        with mp.Manager() as manager:
+            queue = manager.Queue()
+            with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+                futures = [pool.submit(_worker, (*job, queue)) for job in jobs]
+                pending = set(futures)
+                while pending:
+                    while not queue.empty():
+                        _, n_t, n_f = queue.get()
+                        frames += n_f
+                        _tick(bar, n_t, frames, t0)
+                    done = {f for f in pending if f.done()}
+                    for f in done:
+                        results.append(f.result())  # re-raises a worker's error
+                    pending -= done
+                    time.sleep(0.05)
+                for f in as_completed(futures):
+                    f.result()
+            while not queue.empty():
+                _, n_t, n_f = queue.get()
+                frames += n_f
+                _tick(bar, n_t, frames, t0)
+    if bar is not None:
+        bar.close()
+    return results
+
+
+class _LocalQueue:
+    def __init__(self, bar: Any, t0: float) -> None:
+        self.bar, self.t0, self.frames = bar, t0, 0
+
+    def put(self, item: tuple) -> None:
+        self.frames += item[2]
+        _tick(self.bar, item[1], self.frames, self.t0)
+
+
+def _progress(total: int, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="traj", dynamic_ncols=True)
+
+
+def _tick(bar: Any, n: int, frames: int, t0: float) -> None:
+    if bar is None:
+        return
+    bar.update(n)
+    bar.set_postfix(frames=frames, fps=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}")

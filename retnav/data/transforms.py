@@ -1,0 +1,96 @@
+"""Image and goal-pixel transforms shared by the training cache and the predictor.
+
+Both the cache writer (offline) and :class:`retnav.model.predictor.NetworkPredictor` (online)
+call these functions, so a network sees bit-for-bit the same inputs in training and in
+navigation. They are numpy/OpenCV only; the torch side (normalisation, goal layer) lives in
+:mod:`retnav.model.inputs`.
+
+Pixel convention: u to the right, v down, integer coordinates at pixel centres, so the image
+spans [-0.5, W - 0.5) x [-0.5, H - 0.5). Resizing maps the image extent onto the new extent,
+which moves a point g to (g + 0.5) * s - 0.5 with s = new size / old size per axis.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from retnav.errors import ConfigError, DataError
+
+
+def _check_size(size: int) -> int:
+    if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+        raise ConfigError("input_size", size, "a positive integer number of pixels")
+    return int(size)
+
+
+def _check_frame(frame: np.ndarray) -> np.ndarray:
+    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
+        kind = getattr(frame, "dtype", type(frame).__name__)
+        raise DataError(f"frame has dtype {kind}; expected a uint8 (H, W, 3) RGB array")
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.shape[0] < 1 or frame.shape[1] < 1:
+        raise DataError(f"frame has shape {frame.shape}; expected (H, W, 3) RGB")
+    return frame
+
+
+def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
+    """Resize an RGB frame to the network's square input.
+
+    Args:
+        frame: (H, W, 3) uint8 RGB, a full-resolution microscope frame.
+        size: side of the square network input (px).
+
+    Returns:
+        (size, size, 3) uint8 RGB, C-contiguous, resized with ``cv2.INTER_AREA`` (pixel-area
+        averaging: no aliasing when shrinking). Non-square frames are stretched per axis;
+        :func:`scale_goal_px` applies the same per-axis scale to goal pixels.
+    """
+    frame = _check_frame(frame)
+    size = _check_size(size)
+    if frame.shape[0] == size and frame.shape[1] == size:
+        return np.ascontiguousarray(frame).copy()
+    out = cv2.resize(np.ascontiguousarray(frame), (size, size), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(out)
+
+
+def _scales(src_hw: tuple[int, int], size: int) -> np.ndarray:
+    size = _check_size(size)
+    try:
+        h, w = (int(v) for v in src_hw)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("src_hw", src_hw, "a pair (H, W) of positive integers") from exc
+    if h < 1 or w < 1:
+        raise ConfigError("src_hw", src_hw, "a pair (H, W) of positive integers")
+    return np.array([size / w, size / h], dtype=np.float64)  # (u scale, v scale)
+
+
+def _check_goals(goal_px: np.ndarray) -> np.ndarray:
+    g = np.asarray(goal_px, dtype=np.float64)
+    if g.ndim != 2 or g.shape[1] != 2:
+        raise DataError(f"goal_px has shape {g.shape}; expected (N, 2) pixels (u, v)")
+    if not np.isfinite(g).all():
+        row = int(np.argwhere(~np.isfinite(g).all(axis=1))[0, 0])
+        raise DataError(f"goal_px row {row} is not finite: {g[row].tolist()}")
+    return g
+
+
+def scale_goal_px(goal_px: np.ndarray, src_hw: tuple[int, int], size: int) -> np.ndarray:
+    """Map goal pixels from the source frame into the resized network input.
+
+    Args:
+        goal_px: (N, 2) float px (u right, v down) in the source frame of shape ``src_hw``.
+        src_hw: (H, W) of the source frame (px).
+        size: side of the square network input (px).
+
+    Returns:
+        (N, 2) float64 px (u, v) in the (size, size) image: ``(g + 0.5) * s - 0.5`` with
+        ``s = (size / W, size / H)``.
+    """
+    g = _check_goals(goal_px)
+    return (g + 0.5) * _scales(src_hw, size) - 0.5
+
+
+def unscale_goal_px(goal_px: np.ndarray, src_hw: tuple[int, int], size: int) -> np.ndarray:
+    """Inverse of :func:`scale_goal_px`: (N, 2) resized px -> (N, 2) float64 source px."""
+    g = _check_goals(goal_px)
+    return (g + 0.5) / _scales(src_hw, size) - 0.5
