@@ -29,14 +29,24 @@ def render_heights(out_dir: str, seed: int = 3) -> list[dict]:
         sheet = []
         for h in HEIGHTS_MM:
             path = os.path.join(out_dir, f"{kind}_{h:.2f}mm.png")
-            app = load("render", [f"eye={kind}", f"eye.seed={seed}", f"tip.clearance_mm={h}",
-                                  "tip.x_mm=0.4", "tip.y_mm=-0.3", f"output={path}"])
+            app = load(
+                "render",
+                [
+                    f"eye={kind}",
+                    f"eye.seed={seed}",
+                    f"tip.clearance_mm={h}",
+                    "tip.x_mm=0.4",
+                    "tip.y_mm=-0.3",
+                    f"output={path}",
+                ],
+            )
             row = render_frame(app)
             rows.append(row)
             img = cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB)
             label = f"{kind}  {h:.2f} mm  gap {row.get('tip_shadow_gap_px', float('nan')):.1f} px"
-            cv2.putText(img, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2,
-                        cv2.LINE_AA)
+            cv2.putText(
+                img, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA
+            )
             sheet.append(img)
         write_png(os.path.join(out_dir, f"{kind}_heights.png"), np.hstack(sheet))
     return rows
@@ -49,8 +59,10 @@ def main() -> int:
     print(f"[demo] rendering both eye kinds at {HEIGHTS_MM} mm -> {out_dir}", flush=True)
     rows = render_heights(out_dir)
     for r in rows:
-        print(f"  {os.path.basename(r['output']):28s} tip {r['tip_px'][0]:6.1f},{r['tip_px'][1]:6.1f}"
-              f"  shadow gap {r.get('tip_shadow_gap_px', float('nan')):6.2f} px")
+        print(
+            f"  {os.path.basename(r['output']):28s} tip {r['tip_px'][0]:6.1f},{r['tip_px'][1]:6.1f}"
+            f"  shadow gap {r.get('tip_shadow_gap_px', float('nan')):6.2f} px"
+        )
     with open(os.path.join(out_dir, "render_summary.json"), "w") as fh:
         json.dump(rows, fh, indent=1)
     print(f"[demo] done in {time.time() - t0:.0f} s; pictures: {out_dir}/*_heights.png")

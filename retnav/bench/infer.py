@@ -1,0 +1,109 @@
+"""`retnav-bench infer`: prediction latency of the goal-conditioned network on this machine.
+
+Measures the full :class:`retnav.model.predictor.NetworkPredictor` path (resize of a
+full-resolution frame, goal scaling, one batched forward, decoding) for an untrained network
+at the default input size, for both fusions and for each backend:
+
+* ``torch`` - the eager PyTorch graph (no export);
+* ``torchscript`` and ``onnx`` - the exported artifact loaded with ``load_predictor``
+  (``onnx`` = ONNX Runtime, the CPU default of ``load_predictor``).
+
+Headline figures (the issue's goals: ``batch1_ms`` <= 15 ms, ``geometry_batch_s`` <= 1 s for
+the >= 200 goal samples of the geometry fit) use the backend ``load_predictor`` picks on CPU.
+Medians over repeats, measured with ``time.perf_counter``; nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from retnav.model.config import ModelConfig
+from retnav.model.export import NavigationGraph, export_model, load_predictor
+from retnav.model.module import RetNavModule
+from retnav.model.predictor import NetworkPredictor
+
+N_GEOMETRY_GOALS = 200
+GOAL_BATCH1_MS = 15.0
+GOAL_GEOMETRY_BATCH_S = 1.0
+
+
+def _median_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _eager_predictor(module: RetNavModule) -> NetworkPredictor:
+    graph = NavigationGraph(module.net).eval()
+
+    def run(image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, ...]:
+        with torch.inference_mode():
+            out = graph(torch.from_numpy(image), torch.from_numpy(goal_px))
+        return tuple(o.numpy() for o in out)
+
+    cfg = module.cfg
+    meta = {"input_size": cfg.input_size, "bin_spec": cfg.bin_spec().to_dict(),
+            "fusion": cfg.fusion}
+    return NetworkPredictor(run, meta, max_batch=256)
+
+
+def run(small: bool = False) -> list[dict]:
+    """One JSON row of latency figures (see the module docstring).
+
+    ``small=True``: 32 px input, a 120x160 frame, the eager backend only, few repeats.
+    """
+    size = 32 if small else ModelConfig().input_size
+    src_hw = (120, 160) if small else (480, 640)
+    backends = ("torch",) if small else ("torch", "torchscript", "onnx")
+    headline = "torch" if small else "onnx"
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (*src_hw, 3), dtype=np.uint8)
+    h, w = src_hw
+    one = np.array([[0.5 * w, 0.5 * h]])
+    # The geometry step samples goals around the user's goal: a patch in the frame centre.
+    many = rng.uniform([0.3 * w, 0.3 * h], [0.7 * w, 0.7 * h], (N_GEOMETRY_GOALS, 2))
+    row: dict[str, Any] = {
+        "benchmark": "infer",
+        "input_size": size,
+        "source_hw": list(src_hw),
+        "n_geometry_goals": N_GEOMETRY_GOALS,
+        "torch_threads": torch.get_num_threads(),
+        "backend": headline,
+        "untrained": True,
+    }
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        for fusion in ("early", "late"):
+            module = RetNavModule(ModelConfig(fusion=fusion, input_size=size)).eval()
+            preds: dict[str, NetworkPredictor] = {"torch": _eager_predictor(module)}
+            if "torchscript" in backends or "onnx" in backends:
+                art = export_model(module, f"{tmp}/{fusion}", cache_manifest_hash=None)
+                for b in backends:
+                    if b != "torch":
+                        preds[b] = load_predictor(art, backend=b)
+            for b, pred in preds.items():
+                b1 = _median_s(lambda p=pred: p.predict(frame, one), 3 if small else 30)
+                reps = 1 if small else (3 if fusion == "early" else 10)
+                geo = _median_s(lambda p=pred: p.predict(frame, many), reps,
+                                warmup=1 if small or fusion == "early" else 2)
+                row[f"{fusion}_{b}_batch1_ms"] = round(b1 * 1e3, 3)
+                row[f"{fusion}_{b}_geometry_batch_s"] = round(geo, 4)
+    row["batch1_ms"] = row[f"early_{headline}_batch1_ms"]
+    row["batch1_late_fusion_ms"] = row[f"late_{headline}_batch1_ms"]
+    row["geometry_batch_s"] = row[f"early_{headline}_geometry_batch_s"]
+    row["geometry_batch_late_fusion_s"] = row[f"late_{headline}_geometry_batch_s"]
+    row["goal_batch1_ms"] = GOAL_BATCH1_MS
+    row["goal_geometry_batch_s"] = GOAL_GEOMETRY_BATCH_S
+    return [row]

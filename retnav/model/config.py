@@ -1,0 +1,337 @@
+"""Configuration dataclasses of the network and of the Lightning trainer.
+
+:class:`ModelConfig` and :class:`TrainerConfig` back the Hydra config groups ``model`` and
+``trainer`` (``configs/model/*.yaml``, ``configs/trainer/*.yaml``); :func:`register_configs`
+stores them in a ConfigStore as the schemas ``model/model_schema`` and
+``trainer/trainer_schema`` that those YAML files name in their defaults lists. Every value
+is checked by ``validate()``, which raises :class:`ConfigError` naming the field, the value
+and what would be valid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from retnav.data.bins import BinSpec
+from retnav.errors import ConfigError
+
+ARCHS = ("resnet18",)
+FUSIONS = ("early", "late")
+MASKS = ("gaussian", "binary")
+SCHEDULES = ("cosine", "onecycle", "constant")
+DECODES = ("expectation", "argmax")
+PRECISIONS = (
+    "32-true", "32", "16-mixed", "16", "bf16-mixed", "bf16", "64-true", "64",
+    "transformer-engine", "16-true", "bf16-true",
+)
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
+
+#: Per-channel mean / std of RGB in [0, 1] (ImageNet's, a neutral choice with weights=None).
+DEFAULT_MEAN = (0.485, 0.456, 0.406)
+DEFAULT_STD = (0.229, 0.224, 0.225)
+
+
+def _finite(name: str, value: Any, *, lo: float | None = None, lo_open: bool = False,
+            hi: float | None = None, valid: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(name, value, valid)
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ConfigError(name, value, valid)
+    if hi is not None and value > hi:
+        raise ConfigError(name, value, valid)
+    return float(value)
+
+
+def _int(name: str, value: Any, *, lo: int, valid: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ConfigError(name, value, valid)
+    return value
+
+
+def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
+    if value not in options:
+        raise ConfigError(name, value, "one of " + ", ".join(repr(o) for o in options))
+    return value
+
+
+@dataclass
+class ModelConfig:
+    """The goal-conditioned ResNet-18 and its optimisation (Hydra group ``model``).
+
+    Attributes:
+        arch: backbone; only ``"resnet18"`` (torchvision, ``weights=None``).
+        input_size: side of the square network input (px); frames are resized to it.
+        fusion: ``"early"`` = the paper's 4-channel input (RGB + goal layer), one full forward
+            per goal; ``"late"`` = image features computed once per frame, the goal enters
+            the heads (fast for the ~200 goals of the geometry step).
+        mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
+            whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
+            binary disc; the goal is quantised to whole pixels of the resized input).
+        mask_sigma_px: Gaussian sigma, or disc radius for ``"binary"`` (resized px).
+        mean, std: per-channel RGB normalisation of values in [0, 1].
+        bin_lo_mm, bin_width_mm, n_bins: the :class:`BinSpec` of the three heads.
+        late_channels: width of the late-fusion goal-conditioned head.
+        late_fourier: number of Fourier frequencies of the late-fusion goal encoding.
+        decode: ``"expectation"`` (softmax mean: sub-bin precision) or ``"argmax"``.
+        label_sigma_bins: 0 = the paper's one-hot cross-entropy; > 0 = a Gaussian soft target
+            of that many bins' sigma centred on the continuous label d.
+        lr: peak learning rate of AdamW.
+        weight_decay: AdamW decoupled weight decay (not applied to norms and biases).
+        schedule: ``"cosine"`` (linear warm-up then cosine), ``"onecycle"`` or ``"constant"``.
+        warmup_frac: fraction of the optimiser steps spent warming up (cosine and one-cycle).
+        min_lr_frac: final learning rate as a fraction of ``lr`` (cosine).
+        last_mm: validation metrics ``val/mae_last{last_mm}mm_*`` use rows with |d| < last_mm.
+    """
+
+    arch: str = "resnet18"
+    input_size: int = 128
+    fusion: str = "early"
+    mask: str = "gaussian"
+    mask_sigma_px: float = 1.0
+    mean: list[float] = field(default_factory=lambda: list(DEFAULT_MEAN))
+    std: list[float] = field(default_factory=lambda: list(DEFAULT_STD))
+    bin_lo_mm: list[float] = field(default_factory=lambda: list(BinSpec().lo_mm))
+    bin_width_mm: float = 0.02
+    n_bins: list[int] = field(default_factory=lambda: list(BinSpec().n_bins))
+    late_channels: int = 256
+    late_fourier: int = 4
+    decode: str = "expectation"
+    label_sigma_bins: float = 0.0
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    schedule: str = "cosine"
+    warmup_frac: float = 0.02
+    min_lr_frac: float = 0.01
+    last_mm: float = 2.0
+
+    def validate(self) -> ModelConfig:
+        """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
+        _choice("model.arch", self.arch, ARCHS)
+        # ResNet-18 downsamples by 32; below 32 px its last stage would see less than 1 px.
+        _int("model.input_size", self.input_size, lo=32, valid="an integer >= 32 (px)")
+        _choice("model.fusion", self.fusion, FUSIONS)
+        _choice("model.mask", self.mask, MASKS)
+        _finite("model.mask_sigma_px", self.mask_sigma_px, lo=0.0, lo_open=True,
+                valid="a positive number of pixels")
+        for name, vals, positive in (("model.mean", self.mean, False),
+                                     ("model.std", self.std, True)):
+            if len(vals) != 3:
+                raise ConfigError(name, list(vals), "three numbers (R, G, B)")
+            for v in vals:
+                _finite(name, v, lo=0.0 if positive else None, lo_open=positive,
+                        valid="three finite numbers" + (" > 0" if positive else ""))
+        self.bin_spec()  # BinSpec validates lo/width/n_bins itself
+        _int("model.late_channels", self.late_channels, lo=8, valid="an integer >= 8")
+        _int("model.late_fourier", self.late_fourier, lo=0, valid="an integer >= 0")
+        _choice("model.decode", self.decode, DECODES)
+        _finite("model.label_sigma_bins", self.label_sigma_bins, lo=0.0,
+                valid="a non-negative number of bins (0 = one-hot)")
+        _finite("model.lr", self.lr, lo=0.0, lo_open=True, valid="a positive learning rate")
+        _finite("model.weight_decay", self.weight_decay, lo=0.0, valid="a number >= 0")
+        _choice("model.schedule", self.schedule, SCHEDULES)
+        _finite("model.warmup_frac", self.warmup_frac, lo=0.0, hi=0.5,
+                valid="a fraction in [0, 0.5]")
+        if self.schedule == "onecycle" and self.warmup_frac <= 0.0:
+            raise ConfigError("model.warmup_frac", self.warmup_frac,
+                              "a fraction in (0, 0.5] for schedule='onecycle'")
+        _finite("model.min_lr_frac", self.min_lr_frac, lo=0.0, hi=1.0,
+                valid="a fraction in [0, 1]")
+        _finite("model.last_mm", self.last_mm, lo=0.0, lo_open=True,
+                valid="a positive distance in mm")
+        return self
+
+    def bin_spec(self) -> BinSpec:
+        """The :class:`BinSpec` of the heads; raises :class:`ConfigError` if invalid."""
+        try:
+            return BinSpec(lo_mm=tuple(self.bin_lo_mm), width_mm=self.bin_width_mm,
+                           n_bins=tuple(self.n_bins))
+        except ConfigError as exc:
+            raise ConfigError("model." + exc.field.replace("bins.", "bin_").replace(
+                "bin_n_bins", "n_bins"), exc.value, exc.valid) from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the fields (lists, not tuples)."""
+        return {k: (list(v) if isinstance(v, list | tuple) else v)
+                for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_any(cls, cfg: Any) -> ModelConfig:
+        """Build from a ModelConfig, a dict or an OmegaConf node, and validate."""
+        if isinstance(cfg, ModelConfig):
+            return cfg.validate()
+        if cfg is None:
+            return cls().validate()
+        try:
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(cfg, DictConfig):
+                cfg = OmegaConf.to_container(cfg, resolve=True)
+        except ImportError:  # pragma: no cover - omegaconf ships with hydra
+            pass
+        if not isinstance(cfg, dict):
+            raise ConfigError("model", cfg, "a ModelConfig, a dict or a DictConfig")
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ConfigError("model", unknown, f"fields among {sorted(known)}")
+        return cls(**{k: (list(v) if isinstance(v, tuple) else v)
+                      for k, v in cfg.items()}).validate()
+
+
+@dataclass
+class TrainerConfig:
+    """Arguments of ``lightning.Trainer`` (Hydra group ``trainer``).
+
+    ``accelerator``/``devices``/``strategy``/``num_nodes`` select the hardware with no code
+    change: ``trainer.devices=4 trainer.strategy=ddp`` trains on 4 GPUs; on CPU, ``ddp`` uses
+    the gloo backend. ``precision`` selects mixed precision (``16-mixed`` / ``bf16-mixed``).
+    """
+
+    max_epochs: int = 30
+    max_steps: int = -1
+    accelerator: str = "auto"
+    devices: Any = "auto"
+    num_nodes: int = 1
+    strategy: str = "auto"
+    process_group_backend: Any = None
+    precision: str = "32-true"
+    gradient_clip_val: Any = None
+    accumulate_grad_batches: int = 1
+    log_every_n_steps: int = 50
+    check_val_every_n_epoch: int = 1
+    val_check_interval: Any = None
+    limit_train_batches: Any = None
+    limit_val_batches: Any = None
+    num_sanity_val_steps: int = 2
+    deterministic: bool = False
+    benchmark: Any = None
+    enable_progress_bar: bool = True
+    enable_model_summary: bool = True
+
+    def validate(self) -> TrainerConfig:
+        """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
+        _int("trainer.max_epochs", self.max_epochs, lo=-1, valid="an integer >= -1")
+        _int("trainer.max_steps", self.max_steps, lo=-1, valid="an integer >= -1 (-1 = none)")
+        if self.max_epochs == 0 and self.max_steps in (-1, 0):
+            raise ConfigError("trainer.max_epochs", self.max_epochs,
+                              "a positive number of epochs or trainer.max_steps > 0")
+        _choice("trainer.accelerator", self.accelerator, ACCELERATORS)
+        d = self.devices
+        ok_devices = (
+            d == "auto"
+            or (isinstance(d, int) and not isinstance(d, bool) and (d >= 1 or d == -1))
+            or (isinstance(d, list | tuple) and d and all(isinstance(i, int) and i >= 0
+                                                          for i in d))
+            or (isinstance(d, str) and d.replace(",", "").strip().isdigit())
+        )
+        if not ok_devices:
+            raise ConfigError("trainer.devices", d,
+                              "'auto', a positive integer, -1 (all) or a list of device ids")
+        _int("trainer.num_nodes", self.num_nodes, lo=1, valid="an integer >= 1")
+        if not isinstance(self.strategy, str) or not self.strategy:
+            raise ConfigError("trainer.strategy", self.strategy,
+                              "a Lightning strategy name such as 'auto', 'ddp', 'ddp_spawn'")
+        if self.process_group_backend not in (None, "gloo", "nccl", "mpi"):
+            raise ConfigError("trainer.process_group_backend", self.process_group_backend,
+                              "null (Lightning's choice), 'gloo', 'nccl' or 'mpi'")
+        if self.process_group_backend is not None and not self.strategy.startswith("ddp"):
+            raise ConfigError("trainer.process_group_backend", self.process_group_backend,
+                              "null unless trainer.strategy is a ddp strategy")
+        _choice("trainer.precision", str(self.precision), PRECISIONS)
+        if self.gradient_clip_val is not None:
+            _finite("trainer.gradient_clip_val", self.gradient_clip_val, lo=0.0, lo_open=True,
+                    valid="null or a positive number")
+        _int("trainer.accumulate_grad_batches", self.accumulate_grad_batches, lo=1,
+             valid="an integer >= 1")
+        _int("trainer.log_every_n_steps", self.log_every_n_steps, lo=1, valid="an integer >= 1")
+        _int("trainer.check_val_every_n_epoch", self.check_val_every_n_epoch, lo=1,
+             valid="an integer >= 1")
+        for name in ("val_check_interval", "limit_train_batches", "limit_val_batches"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or v < 0 or (
+                isinstance(v, float) and (not math.isfinite(v) or v > 1.0)
+            ):
+                raise ConfigError("trainer." + name, v,
+                                  "null, a fraction in [0, 1] or a non-negative integer count")
+        _int("trainer.num_sanity_val_steps", self.num_sanity_val_steps, lo=-1,
+             valid="an integer >= -1")
+        for name in ("deterministic", "enable_progress_bar", "enable_model_summary"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError("trainer." + name, getattr(self, name), "true or false")
+        if self.benchmark not in (None, True, False):
+            raise ConfigError("trainer.benchmark", self.benchmark, "null, true or false")
+        return self
+
+    def trainer_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``lightning.Trainer`` (loggers/callbacks are the caller's).
+
+        A ``process_group_backend`` turns the strategy name into a ``DDPStrategy`` object
+        with that backend; unset options are left out so Lightning's defaults apply.
+        """
+        self.validate()
+        kw: dict[str, Any] = {
+            "max_epochs": self.max_epochs,
+            "max_steps": self.max_steps,
+            "accelerator": self.accelerator,
+            "devices": list(self.devices) if isinstance(self.devices, list | tuple)
+            else self.devices,
+            "num_nodes": self.num_nodes,
+            "strategy": self.strategy,
+            "precision": self.precision,
+            "accumulate_grad_batches": self.accumulate_grad_batches,
+            "log_every_n_steps": self.log_every_n_steps,
+            "check_val_every_n_epoch": self.check_val_every_n_epoch,
+            "num_sanity_val_steps": self.num_sanity_val_steps,
+            "deterministic": self.deterministic,
+            "benchmark": self.benchmark,
+            "enable_progress_bar": self.enable_progress_bar,
+            "enable_model_summary": self.enable_model_summary,
+        }
+        for name in ("gradient_clip_val", "val_check_interval", "limit_train_batches",
+                     "limit_val_batches"):
+            if getattr(self, name) is not None:
+                kw[name] = getattr(self, name)
+        if self.process_group_backend is not None:
+            from lightning.pytorch.strategies import DDPStrategy
+
+            start = "spawn" if self.strategy.startswith("ddp_spawn") else "popen"
+            kw["strategy"] = DDPStrategy(process_group_backend=self.process_group_backend,
+                                         start_method=start)
+        return kw
+
+    @classmethod
+    def from_any(cls, cfg: Any) -> TrainerConfig:
+        """Build from a TrainerConfig, a dict or an OmegaConf node, and validate."""
+        if isinstance(cfg, TrainerConfig):
+            return cfg.validate()
+        if cfg is None:
+            return cls().validate()
+        try:
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(cfg, DictConfig):
+                cfg = OmegaConf.to_container(cfg, resolve=True)
+        except ImportError:  # pragma: no cover
+            pass
+        if not isinstance(cfg, dict):
+            raise ConfigError("trainer", cfg, "a TrainerConfig, a dict or a DictConfig")
+        unknown = sorted(set(cfg) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ConfigError("trainer", unknown,
+                              f"fields among {sorted(cls.__dataclass_fields__)}")
+        return cls(**cfg).validate()
+
+
+def register_configs(cs: Any) -> None:
+    """Store the schemas in a Hydra ``ConfigStore``.
+
+    Registers ``ModelConfig`` as ``model/model_schema`` and ``TrainerConfig`` as
+    ``trainer/trainer_schema``; ``configs/model/*.yaml`` and ``configs/trainer/*.yaml`` list
+    these in their defaults so Hydra type-checks every override against the dataclasses.
+    """
+    cs.store(group="model", name="model_schema", node=ModelConfig)
+    cs.store(group="trainer", name="trainer_schema", node=TrainerConfig)

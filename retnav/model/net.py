@@ -1,0 +1,252 @@
+"""The goal-conditioned ResNet-18 and the decoding of its bin logits.
+
+Two fusions of the goal, selected by ``ModelConfig.fusion``:
+
+* ``"early"`` (the paper's): torchvision's ResNet-18 (``weights=None``) with a 4-channel first
+  convolution over RGB + goal layer, global pooling and three linear heads (854/887/360
+  logits by default). One full forward per (image, goal) pair.
+* ``"late"``: the same backbone over RGB only, run once per image; the goal enters a light
+  goal-conditioned head. Its layer-4 features F (B, 512, h, w) are projected once,
+  P = W F; for each goal g and feature cell c the head forms
+  ``relu(P_c + Q enc(x_c - g))`` where ``enc`` is a Fourier encoding of the cell-to-goal
+  offset (the network's task, d = goal - tip, is an offset, so translation-equivariant
+  features plus a relative position are the natural inputs), pools it over the cells (mean
+  and max), appends the globally pooled F and an encoding of the absolute goal, and feeds an
+  MLP and the three heads. Per goal this costs a few million multiply-adds instead of the
+  backbone's ~600 million at 128 px, so the ~200 goal samples of the geometry step share one
+  backbone pass.
+
+Both take uint8 images and goal pixels of the resized image and build their inputs on the
+device (:mod:`retnav.model.inputs`). Both are TorchScript-scriptable and ONNX-exportable.
+
+Decoding (:func:`expected_value`, :func:`argmax_center`): logits (..., n) over the bins of one
+axis -> the softmax mean (sub-bin precision) or the arg-max bin centre, and the softmax
+standard deviation as the per-axis uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torchvision
+from torch import Tensor, nn
+
+from retnav.errors import ConfigError
+from retnav.model.config import ModelConfig
+from retnav.model.inputs import goal_layer, normalise_rgb
+
+Logits = tuple[Tensor, Tensor, Tensor]
+
+
+# ---------------------------------------------------------------------------- decoding
+def expected_value(logits: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
+    """Softmax mean and standard deviation over the bins of one axis.
+
+    Args:
+        logits: (..., n) logits (any float dtype; computed in float32).
+        centers: (n,) bin centres (mm).
+
+    Returns:
+        mean (...,) mm and std (...,) mm. The variance is the softmax-weighted squared
+        deviation from the mean (not E[c^2] - E[c]^2, which cancels catastrophically).
+    """
+    p = torch.softmax(logits.to(torch.float32), dim=-1)
+    c = centers.to(torch.float32)
+    mean = (p * c).sum(dim=-1)
+    var = (p * (c - mean.unsqueeze(-1)) ** 2).sum(dim=-1)
+    return mean, torch.sqrt(torch.clamp(var, min=0.0))
+
+
+def argmax_center(logits: Tensor, centers: Tensor) -> Tensor:
+    """Centre (mm) of the most probable bin: (..., n) logits -> (...,) mm."""
+    return centers.to(torch.float32)[torch.argmax(logits, dim=-1)]
+
+
+# ---------------------------------------------------------------------------- networks
+def _resnet18_trunk(in_channels: int) -> nn.Module:
+    # zero_init_residual: each block starts as the identity, which trains from scratch
+    # (weights=None) more reliably.
+    net = torchvision.models.resnet18(weights=None, zero_init_residual=True)
+    if in_channels != 3:
+        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+        nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
+    net.fc = nn.Identity()
+    return net
+
+
+class GoalNet(nn.Module):
+    """Common part of both fusions: input constants, bin centres, heads and decoding.
+
+    Subclasses implement :meth:`logits_multi`; :meth:`forward` is the one-goal-per-image case
+    used in training.
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        spec = cfg.bin_spec()
+        self.input_size: int = int(cfg.input_size)
+        self.binary_mask: bool = cfg.mask == "binary"
+        self.mask_sigma_px: float = float(cfg.mask_sigma_px)
+        self.use_argmax: bool = cfg.decode == "argmax"
+        self.n_bins: list[int] = [int(n) for n in spec.n_bins]
+        self.register_buffer("mean", torch.tensor(cfg.mean, dtype=torch.float32))
+        self.register_buffer("std", torch.tensor(cfg.std, dtype=torch.float32))
+        for name, a in (("centers_x", 0), ("centers_y", 1), ("centers_z", 2)):
+            self.register_buffer(name, torch.from_numpy(spec.centers(a)).to(torch.float32))
+
+    def logits_multi(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """Logits for N goals on each of B images.
+
+        Args:
+            image: (B, S, S, 3) uint8 RGB, resized to ``input_size``.
+            goal_px: (B, N, 2) float px (u, v) in the resized image.
+
+        Returns:
+            three tensors (B, N, n_x), (B, N, n_y), (B, N, n_z) of logits.
+        """
+        raise NotImplementedError
+
+    def forward(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """Logits for one goal per image: image (B, S, S, 3) uint8, goal_px (B, 2) px ->
+        (B, n_x), (B, n_y), (B, n_z)."""
+        lx, ly, lz = self.logits_multi(image, goal_px.unsqueeze(1))
+        return lx.squeeze(1), ly.squeeze(1), lz.squeeze(1)
+
+    def decode(self, lx: Tensor, ly: Tensor, lz: Tensor) -> tuple[Tensor, Tensor]:
+        """Logits (..., n_axis) -> d (..., 3) mm (goal - tip, robot frame) and std (..., 3) mm.
+
+        d is the softmax mean, or the arg-max bin centre when ``decode='argmax'``; std is
+        always the softmax standard deviation.
+        """
+        mx, sx = expected_value(lx, self.centers_x)
+        my, sy = expected_value(ly, self.centers_y)
+        mz, sz = expected_value(lz, self.centers_z)
+        if self.use_argmax:
+            mx = argmax_center(lx, self.centers_x)
+            my = argmax_center(ly, self.centers_y)
+            mz = argmax_center(lz, self.centers_z)
+        return torch.stack([mx, my, mz], dim=-1), torch.stack([sx, sy, sz], dim=-1)
+
+
+class EarlyFusionNet(GoalNet):
+    """The paper's network: ResNet-18 over the 4-channel RGB + goal-layer input."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.backbone = _resnet18_trunk(4)
+        self.head_x = nn.Linear(512, self.n_bins[0])
+        self.head_y = nn.Linear(512, self.n_bins[1])
+        self.head_z = nn.Linear(512, self.n_bins[2])
+
+    def logits_multi(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """See :meth:`GoalNet.logits_multi`; repeats each image once per goal."""
+        b = image.shape[0]
+        n = goal_px.shape[1]
+        s = image.shape[1]
+        img = image.unsqueeze(1).expand(b, n, s, s, 3).reshape(b * n, s, s, 3)
+        g = goal_px.reshape(b * n, 2)
+        x = torch.cat(
+            [
+                normalise_rgb(img, self.mean, self.std),
+                goal_layer(g, s, self.binary_mask, self.mask_sigma_px),
+            ],
+            dim=1,
+        )
+        f = self.backbone(x)
+        return (
+            self.head_x(f).reshape(b, n, self.n_bins[0]),
+            self.head_y(f).reshape(b, n, self.n_bins[1]),
+            self.head_z(f).reshape(b, n, self.n_bins[2]),
+        )
+
+
+def _fourier(x: Tensor, n_freq: int) -> Tensor:
+    """(..., 2) -> (..., 2 + 4 n_freq): x, sin(pi 2^k x), cos(pi 2^k x) for k < n_freq."""
+    feats = [x]
+    for k in range(n_freq):
+        w = math.pi * float(2**k)
+        feats.append(torch.sin(w * x))
+        feats.append(torch.cos(w * x))
+    return torch.cat(feats, dim=-1)
+
+
+class LateFusionNet(GoalNet):
+    """Image features once per frame, the goal fused in a light head (see module doc)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        trunk = _resnet18_trunk(3)
+        # Keep the convolutional stages only: the head pools itself, per goal.
+        self.stem = nn.Sequential(trunk.conv1, trunk.bn1, trunk.relu, trunk.maxpool)
+        self.layers = nn.Sequential(trunk.layer1, trunk.layer2, trunk.layer3, trunk.layer4)
+        c = int(cfg.late_channels)
+        self.n_freq: int = int(cfg.late_fourier)
+        enc = 2 + 4 * self.n_freq
+        self.proj = nn.Conv2d(512, c, kernel_size=1)
+        self.rel = nn.Linear(enc, c, bias=False)
+        self.norm = nn.LayerNorm(2 * c + 512 + enc)
+        self.mlp = nn.Sequential(nn.Linear(2 * c + 512 + enc, c), nn.ReLU(inplace=True))
+        self.head_x = nn.Linear(c, self.n_bins[0])
+        self.head_y = nn.Linear(c, self.n_bins[1])
+        self.head_z = nn.Linear(c, self.n_bins[2])
+
+    def image_features(self, image: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Goal-independent part, once per image: uint8 (B, S, S, 3) ->
+        projected features (B, h*w, C), pooled features (B, 512), cell centres (h*w, 2) px."""
+        s = image.shape[1]
+        f = self.layers(self.stem(normalise_rgb(image, self.mean, self.std)))
+        h = f.shape[2]
+        w = f.shape[3]
+        p = self.proj(f).flatten(2).transpose(1, 2)  # (B, h*w, C)
+        pooled = f.mean(dim=(2, 3))
+        # Cell (i, j) covers the input extent [j, j+1) * s / w: its centre in pixel-centre
+        # coordinates is (j + 0.5) * s / w - 0.5.
+        cu = (torch.arange(w, dtype=torch.float32, device=image.device) + 0.5) * (s / w) - 0.5
+        cv = (torch.arange(h, dtype=torch.float32, device=image.device) + 0.5) * (s / h) - 0.5
+        cells = torch.stack(
+            [cu.view(1, w).expand(h, w).reshape(-1), cv.view(h, 1).expand(h, w).reshape(-1)],
+            dim=1,
+        )
+        return p, pooled, cells
+
+    def goal_head(
+        self, p: Tensor, pooled: Tensor, cells: Tensor, goal_px: Tensor, size: int
+    ) -> Logits:
+        """Goal-dependent part: features of :meth:`image_features`, goal_px (B, N, 2) px ->
+        logits (B, N, n_axis)."""
+        g = goal_px.to(torch.float32)
+        rel = (cells.view(1, 1, -1, 2) - g.unsqueeze(2)) * (1.0 / size)  # (B, N, hw, 2)
+        q = self.rel(_fourier(rel, self.n_freq))  # (B, N, hw, C)
+        hcell = torch.relu(p.unsqueeze(1) + q)
+        b = g.shape[0]
+        n = g.shape[1]
+        absg = _fourier(g * (2.0 / size) - 1.0, self.n_freq)  # (B, N, enc), in [-1, 1]
+        z = torch.cat(
+            [
+                hcell.mean(dim=2),
+                hcell.amax(dim=2),
+                pooled.unsqueeze(1).expand(b, n, pooled.shape[1]),
+                absg,
+            ],
+            dim=-1,
+        )
+        z = self.mlp(self.norm(z))
+        return self.head_x(z), self.head_y(z), self.head_z(z)
+
+    def logits_multi(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """See :meth:`GoalNet.logits_multi`; the backbone runs once per image."""
+        p, pooled, cells = self.image_features(image)
+        return self.goal_head(p, pooled, cells, goal_px, int(image.shape[1]))
+
+
+def build_net(cfg: ModelConfig) -> GoalNet:
+    """The network that ``cfg.fusion`` selects (``cfg`` is validated first)."""
+    cfg.validate()
+    if cfg.fusion == "early":
+        return EarlyFusionNet(cfg)
+    if cfg.fusion == "late":
+        return LateFusionNet(cfg)
+    raise ConfigError("model.fusion", cfg.fusion, "'early' or 'late'")  # pragma: no cover
+

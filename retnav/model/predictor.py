@@ -1,0 +1,160 @@
+"""The ``Predictor`` interface of navigation and its network implementation.
+
+A predictor answers, for one full-resolution frame and N goal pixels, the tip-to-goal vector
+d = goal - tip (robot frame, mm) of each goal and a per-axis standard deviation (mm).
+:class:`NetworkPredictor` runs an exported network (:mod:`retnav.model.export`);
+:class:`retnav.model.oracle.OraclePredictor` returns the simulator's truth plus a modelled
+error, for controller studies without a network.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from retnav.data.bins import BinSpec
+from retnav.data.transforms import resize_frame, scale_goal_px
+from retnav.errors import ConfigError, DataError
+
+#: Runs the exported graph: image (1, S, S, 3) uint8, goal_px (N, 2) float32 resized px ->
+#: d_mm (N, 3), std_mm (N, 3), logits_x (N, n_x), logits_y (N, n_y), logits_z (N, n_z).
+Runner = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """Depth perception as navigation sees it."""
+
+    def predict(self, image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predict tip-to-goal vectors for N goals on one frame.
+
+        Args:
+            image: (H, W, 3) uint8 RGB, the full-resolution microscope frame.
+            goal_px: (N, 2) float px (u right, v down) in that frame.
+
+        Returns:
+            d_mm: (N, 3) float64 mm, d = goal - tip in the robot frame.
+            std_mm: (N, 3) float64 mm, per-axis standard deviation of each prediction.
+        """
+        ...
+
+
+def check_predict_args(image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the arguments of :meth:`Predictor.predict`; returns (image, goals float64).
+
+    Raises:
+        DataError: the image is not a uint8 (H, W, 3) array.
+        ConfigError: a goal is not a finite pixel inside the frame
+            ([-0.5, W - 0.5) x [-0.5, H - 0.5)).
+    """
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or (
+        image.shape[2] != 3
+    ):
+        raise DataError(
+            f"image has dtype {getattr(image, 'dtype', type(image).__name__)} and shape "
+            f"{getattr(image, 'shape', None)}; expected a uint8 (H, W, 3) RGB frame"
+        )
+    g = np.asarray(goal_px, dtype=np.float64)
+    if g.ndim != 2 or g.shape[1] != 2:
+        raise ConfigError("goal_px", f"array of shape {g.shape}", "an (N, 2) array of px (u, v)")
+    h, w = image.shape[:2]
+    ok = np.isfinite(g).all(axis=1) & (g >= -0.5).all(axis=1)
+    ok &= (g[:, 0] < w - 0.5) & (g[:, 1] < h - 0.5)
+    if not ok.all():
+        row = int(np.argwhere(~ok)[0, 0])
+        raise ConfigError(
+            f"goal_px[{row}]", g[row].tolist(),
+            f"finite pixels inside the {w}x{h} frame (u in [-0.5, {w - 0.5}), "
+            f"v in [-0.5, {h - 0.5}))",
+        )
+    return image, g
+
+
+class NetworkPredictor:
+    """A :class:`Predictor` backed by an exported network (see ``load_predictor``).
+
+    The frame is resized once (:func:`retnav.data.transforms.resize_frame`, the training
+    cache's transform), the goals are mapped into the resized image
+    (:func:`scale_goal_px`), and the N goals go through the graph in chunks of
+    ``max_batch`` (one forward for N <= max_batch). With a late-fusion artifact the graph
+    computes the image features once per chunk.
+
+    Args:
+        runner: the graph (see :data:`Runner`).
+        meta: the artifact's sidecar (dict).
+        max_batch: the most goals per forward (bounds memory for early fusion).
+    """
+
+    def __init__(self, runner: Runner, meta: dict[str, Any], max_batch: int = 256) -> None:
+        if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
+            raise ConfigError("max_batch", max_batch, "a positive integer")
+        self.runner = runner
+        self.meta = meta
+        self.input_size = int(meta["input_size"])
+        self.bins = BinSpec.from_dict(meta["bin_spec"])
+        self.fusion = str(meta.get("fusion", "early"))
+        self.max_batch = max_batch
+
+    def predict_resized(self, small: np.ndarray, goal_small: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`predict` on an already resized (S, S, 3) uint8 image and (N, 2)
+        resized-px goals; returns (N, 3) d_mm and (N, 3) std_mm, float64."""
+        s = self.input_size
+        if small.shape != (s, s, 3) or small.dtype != np.uint8:
+            raise DataError(f"resized image has shape {small.shape}, dtype {small.dtype}; "
+                            f"expected ({s}, {s}, 3) uint8")
+        n = goal_small.shape[0]
+        d = np.empty((n, 3), dtype=np.float64)
+        sd = np.empty((n, 3), dtype=np.float64)
+        img = np.ascontiguousarray(small[None])
+        gs = np.ascontiguousarray(goal_small, dtype=np.float32)
+        for i in range(0, n, self.max_batch):
+            out = self.runner(img, gs[i:i + self.max_batch])
+            d[i:i + self.max_batch] = out[0]
+            sd[i:i + self.max_batch] = out[1]
+        if not (np.isfinite(d).all() and np.isfinite(sd).all()):
+            raise DataError("the network returned a non-finite prediction")
+        return d, sd
+
+    def predict(self, image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """See :meth:`Predictor.predict`."""
+        image, g = check_predict_args(image, goal_px)
+        if g.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        small = resize_frame(image, self.input_size)
+        gs = scale_goal_px(g, image.shape[:2], self.input_size)
+        return self.predict_resized(small, gs)
+
+
+def group_sigma2(table: dict[str, Any], distance_mm: np.ndarray) -> np.ndarray:
+    """Per-axis error variance of each prediction, from an artifact's ``sigma2_table``.
+
+    The paper weights each geometry sample by 1/sigma^2 of its distance group, measured on
+    the validation set. The table is ``{"edges_mm": [e0, ..., eG], "sigma2_mm2": (G, 3)}``
+    (``"inf"`` allowed as the last edge); group g is ``[e_g, e_{g+1})``.
+
+    Args:
+        table: the sidecar's ``sigma2_table``.
+        distance_mm: (N,) tip-to-goal distances |d| (mm), e.g. the norms of predictions.
+
+    Returns:
+        (N, 3) mm^2. Distances beyond the last edge take the last group, below the first
+        the first group.
+    """
+    try:
+        edges = np.asarray([float(e) for e in table["edges_mm"]], dtype=np.float64)
+        s2 = np.asarray(table["sigma2_mm2"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"sigma2_table {table!r} lacks edges_mm / sigma2_mm2: {exc}") from exc
+    if s2.ndim != 2 or s2.shape[1] != 3 or edges.shape != (s2.shape[0] + 1,) or (
+        np.diff(edges) <= 0
+    ).any() or not np.isfinite(s2).all() or (s2 < 0).any():
+        raise DataError(f"sigma2_table: {edges.size} edges and sigma2 of shape {s2.shape}; "
+                        "expected G + 1 increasing edges and (G, 3) finite variances >= 0")
+    r = np.asarray(distance_mm, dtype=np.float64).reshape(-1)
+    if not np.isfinite(r).all():
+        raise DataError("group_sigma2: a distance is not finite")
+    g = np.clip(np.searchsorted(edges, r, side="right") - 1, 0, s2.shape[0] - 1)
+    return s2[g]

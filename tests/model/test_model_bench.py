@@ -1,0 +1,50 @@
+"""The infer/train benchmarks run (small) and the pipeline hook measures what it says."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+
+from retnav.bench import infer
+from retnav.bench import train as bench_train
+from retnav.model.config import ModelConfig
+
+torch.set_num_threads(1)
+
+
+def _positive(x) -> bool:
+    return isinstance(x, float | int) and math.isfinite(x) and x > 0
+
+
+def test_infer_small_reports_both_fusions() -> None:
+    (row,) = infer.run(small=True)
+    assert row["benchmark"] == "infer" and row["input_size"] == 32
+    for k in ("batch1_ms", "batch1_late_fusion_ms", "geometry_batch_s",
+              "geometry_batch_late_fusion_s"):
+        assert _positive(row[k]), k
+    assert row["n_geometry_goals"] >= 200
+
+
+def test_train_small_without_pipeline_reports_null_ratio() -> None:
+    (row,) = bench_train.run(small=True)
+    assert row["benchmark"] == "train" and _positive(row["model_samples_per_s"])
+    assert row["pipeline_ratio"] is None and "pipeline_samples_per_s" in row["note"]
+
+
+def test_pipeline_hook_is_bounded_by_a_slow_loader() -> None:
+    cfg = ModelConfig(input_size=32)
+    batch = bench_train._synthetic_batch(cfg, 2, "cpu")
+
+    def slow_loader(n: int, delay_s: float):
+        for _ in range(n):
+            time.sleep(delay_s)
+            yield batch
+
+    # Each batch of 2 takes at least 0.1 s to arrive, so at most 20 samples/s can get through.
+    pps = bench_train.pipeline_samples_per_s(slow_loader(4, 0.1), model_cfg=cfg, n_batches=3,
+                                             warmup=1)
+    assert 0 < pps <= 20.0
+    (row,) = bench_train.run(small=True, loader=[batch] * 10)
+    assert _positive(row["pipeline_ratio"]) and row["batch_size"] == 2

@@ -1,0 +1,101 @@
+"""ModelConfig / TrainerConfig validation and the Hydra config groups."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+from retnav.data.bins import BinSpec
+from retnav.errors import ConfigError
+from retnav.model.config import ModelConfig, TrainerConfig, register_configs
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("arch", "resnet50", "model.arch"),
+        ("input_size", 16, "model.input_size"),
+        ("fusion", "middle", "model.fusion"),
+        ("mask", "disc", "model.mask"),
+        ("mask_sigma_px", 0.0, "model.mask_sigma_px"),
+        ("std", [0.2, 0.0, 0.2], "model.std"),
+        ("mean", [0.5, 0.5], "model.mean"),
+        ("bin_width_mm", -0.02, "model.bin_width_mm"),
+        ("n_bins", [854, 0, 360], "model.n_bins"),
+        ("lr", 0.0, "model.lr"),
+        ("lr", float("nan"), "model.lr"),
+        ("schedule", "step", "model.schedule"),
+        ("warmup_frac", 0.9, "model.warmup_frac"),
+        ("decode", "median", "model.decode"),
+        ("label_sigma_bins", -1.0, "model.label_sigma_bins"),
+    ],
+)
+def test_model_config_rejects_bad_values(field: str, value, match: str) -> None:
+    cfg = ModelConfig(**{field: value})
+    with pytest.raises(ConfigError, match=match) as exc:
+        cfg.validate()
+    assert exc.value.valid  # says what would be valid
+
+
+def test_model_config_defaults_are_the_papers() -> None:
+    cfg = ModelConfig().validate()
+    assert cfg.bin_spec() == BinSpec()
+    assert cfg.input_size == 128 and cfg.fusion == "early" and cfg.mask == "gaussian"
+    assert ModelConfig.from_any(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match="fields among"):
+        ModelConfig.from_any({"input_sise": 64})
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("accelerator", "quantum"), ("devices", 0), ("devices", "two"), ("precision", "8-bit"),
+     ("max_steps", -5), ("num_nodes", 0), ("process_group_backend", "ucc"),
+     ("limit_val_batches", 1.5), ("gradient_clip_val", -1.0)],
+)
+def test_trainer_config_rejects_bad_values(field: str, value) -> None:
+    with pytest.raises(ConfigError, match=f"trainer.{field}"):
+        TrainerConfig(**{field: value}).validate()
+
+
+def test_trainer_kwargs_build_a_gloo_ddp_strategy() -> None:
+    from lightning.pytorch.strategies import DDPStrategy
+
+    kw = TrainerConfig(accelerator="cpu", devices=2, strategy="ddp",
+                       process_group_backend="gloo").trainer_kwargs()
+    assert isinstance(kw["strategy"], DDPStrategy)
+    assert kw["strategy"]._process_group_backend == "gloo"
+    assert "gradient_clip_val" not in kw
+    assert TrainerConfig().trainer_kwargs()["strategy"] == "auto"
+
+
+def test_hydra_groups_compose_validate_and_type_check_overrides() -> None:
+    register_configs(ConfigStore.instance())
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base=None):
+        for model in ("resnet18", "resnet18_late"):
+            for trainer in ("cpu", "gpu", "ddp_cpu"):
+                cfg = compose(overrides=[f"+model={model}", f"+trainer={trainer}",
+                                         "model.input_size=224", "trainer.max_epochs=3"])
+                mc = OmegaConf.to_object(cfg.model)
+                tc = OmegaConf.to_object(cfg.trainer)
+                assert isinstance(mc, ModelConfig) and isinstance(tc, TrainerConfig)
+                mc.validate()
+                tc.validate()
+                assert mc.input_size == 224 and tc.max_epochs == 3
+                assert mc.fusion == ("late" if model.endswith("late") else "early")
+                # The YAML mirrors the dataclass defaults (except the fusion of the variant).
+                assert {k: v for k, v in mc.to_dict().items() if k not in ("input_size",
+                        "fusion")} == {k: v for k, v in ModelConfig().to_dict().items()
+                                       if k not in ("input_size", "fusion")}
+        with pytest.raises(ConfigCompositionException):
+            compose(overrides=["+model=resnet18", "model.input_size=abc"])
+        with pytest.raises(ConfigCompositionException):
+            compose(overrides=["+model=resnet18", "model.no_such_field=1"])
+        ddp = OmegaConf.to_object(compose(overrides=["+trainer=ddp_cpu"]).trainer)
+        assert ddp.devices == 2 and ddp.strategy == "ddp" and ddp.process_group_backend == "gloo"
