@@ -38,6 +38,7 @@ __all__ = [
     "so3_log",
     "left_jacobian",
     "left_jacobian_inverse",
+    "exp_and_left_jacobian",
     "TipState",
     "TipDynamics",
 ]
@@ -231,6 +232,48 @@ def left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) - 0.5 * K + d[..., None, None] * (K @ K)
 
 
+# hat(phi).ravel() == phi @ _HAT9 (row-major: entries 1, 2, 3, 5, 6, 7 are -z, y, z, -x, -y, x)
+_HAT9 = np.zeros((3, 9))
+_HAT9[2, 1], _HAT9[1, 2], _HAT9[2, 3] = -1.0, 1.0, 1.0
+_HAT9[0, 5], _HAT9[1, 6], _HAT9[0, 7] = -1.0, -1.0, 1.0
+
+
+def exp_and_left_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """so3_exp(phi) and left_jacobian(phi) together, for a stack of rotation vectors.
+
+    Uses hat(phi)^2 = phi phi^T - t^2 I (t = |phi|), so both are combinations of I, K =
+    hat(phi) and phi phi^T: R = (1 - b t^2) I + a K + b phi phi^T and
+    J = (1 - c t^2) I + b K + c phi phi^T, with a = sin t / t, b = (1 - cos t) / t^2 and
+    c = (t - sin t) / t^3.
+
+    Args:
+        phi: (T, 3) rotation vectors, rad.
+
+    Returns:
+        (T, 3, 3) rotations and (T, 3, 3) left Jacobians.
+    """
+    phi = np.asarray(phi, dtype=float)
+    T = phi.shape[0]
+    t2 = np.einsum("ti,ti->t", phi, phi)
+    # branch-free coefficients: a = sin t / t and b = (1 - cos t) / t^2 = (sin(t/2) / t)^2 / 2
+    # are accurate for every t; c = (1 - a) / t^2 loses relative accuracy as t -> 0, but only
+    # c t^2 enters J, and its absolute error stays at round-off (c is irrelevant at t = 0)
+    y = np.maximum(np.sqrt(t2), 1e-100)
+    a = np.sin(y) / y
+    sh = np.sin(0.5 * y) / y
+    b = 2.0 * sh * sh
+    c = (1.0 - a) / (y * y)
+    outer = np.matmul(phi[:, :, None], phi[:, None, :]).reshape(T, 9)
+    K = phi @ _HAT9
+    R = b[:, None] * outer
+    R += a[:, None] * K
+    R[:, ::4] += (1.0 - b * t2)[:, None]
+    J = c[:, None] * outer
+    J += b[:, None] * K
+    J[:, ::4] += (1.0 - c * t2)[:, None]
+    return R.reshape(T, 3, 3), J.reshape(T, 3, 3)
+
+
 @dataclass(frozen=True)
 class TipState:
     """Tool-tip state, robot frame.
@@ -251,9 +294,7 @@ class TipState:
         for name, shape in (("p", (3,)), ("R", (3, 3)), ("v", (3,)), ("w", (3,))):
             arr = np.asarray(getattr(self, name), dtype=float)
             if arr.shape != shape:
-                raise SimulationError(
-                    f"TipState.{name} has shape {arr.shape}; expected {shape}"
-                )
+                raise SimulationError(f"TipState.{name} has shape {arr.shape}; expected {shape}")
             object.__setattr__(self, name, arr)
 
     @property
@@ -271,14 +312,17 @@ class TipState:
         x = np.asarray(x, dtype=float)
         if x.shape != (STATE_DIM,):
             raise SimulationError(f"state vector has shape {x.shape}; expected ({STATE_DIM},)")
-        return cls(p=x[0:3].copy(), R=x[3:12].reshape(3, 3).copy(), v=x[12:15].copy(),
-                   w=x[15:18].copy())
+        return cls(
+            p=x[0:3].copy(), R=x[3:12].reshape(3, 3).copy(), v=x[12:15].copy(), w=x[15:18].copy()
+        )
 
     def is_finite(self) -> bool:
         """True when every entry of p, R, v, w is finite."""
         return bool(
-            np.isfinite(self.p).all() and np.isfinite(self.R).all()
-            and np.isfinite(self.v).all() and np.isfinite(self.w).all()
+            np.isfinite(self.p).all()
+            and np.isfinite(self.R).all()
+            and np.isfinite(self.v).all()
+            and np.isfinite(self.w).all()
         )
 
 
@@ -326,7 +370,12 @@ class TipDynamics:
         A, B = self.jacobians_batch(x.w[None], np.asarray(u, dtype=float)[None])
         return A[0], B[0]
 
-    def jacobians_batch(self, w: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def jacobians_batch(
+        self,
+        w: np.ndarray,
+        u: np.ndarray,
+        rotation_terms: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians at T knots at once (only w and u matter).
 
         With phi = dt w + dt^2/2 a_w: d dtheta'/d dtheta = exp(phi) (a left perturbation is
@@ -336,6 +385,8 @@ class TipDynamics:
         Args:
             w: (T, 3) angular velocities, rad/s.
             u: (T, 6) controls.
+            rotation_terms: optional precomputed ``exp_and_left_jacobian(phi)`` ((T, 3, 3)
+                each), e.g. kept from a rollout; computed here when None.
 
         Returns:
             A (T, 12, 12), B (T, 12, 6).
@@ -343,22 +394,36 @@ class TipDynamics:
         dt = self.dt
         h = 0.5 * dt * dt
         T = w.shape[0]
-        phi = dt * w + h * u[:, 3:]
-        Rphi = so3_exp(phi)
-        Jl = left_jacobian(phi)
+        if rotation_terms is None:
+            Rphi, Jl = exp_and_left_jacobian(dt * w + h * u[:, 3:])
+        else:
+            Rphi, Jl = rotation_terms
+        A0, B0 = self._templates(T)
+        A = A0.copy()
+        B = B0.copy()
+        A[:, 3:6, 3:6] = Rphi
+        A[:, 3:6, 9:12] = dt * Jl
+        B[:, 3:6, 3:6] = h * Jl
+        return A, B
+
+    def _templates(self, T: int) -> tuple[np.ndarray, np.ndarray]:
+        """Cached constant parts of A and B for T knots (copied before filling)."""
+        cache = getattr(self, "_tmpl", None)
+        if cache is not None and cache[0].shape[0] == T:
+            return cache
+        dt = self.dt
+        h = 0.5 * dt * dt
         eye = np.eye(3)
         A = np.zeros((T, 12, 12))
         A[:, 0:3, 0:3] = eye
         A[:, 0:3, 6:9] = dt * eye
-        A[:, 3:6, 3:6] = Rphi
-        A[:, 3:6, 9:12] = dt * Jl
         A[:, 6:9, 6:9] = eye
         A[:, 9:12, 9:12] = eye
         B = np.zeros((T, 12, 6))
         B[:, 0:3, 0:3] = h * eye
-        B[:, 3:6, 3:6] = h * Jl
         B[:, 6:9, 0:3] = dt * eye
         B[:, 9:12, 3:6] = dt * eye
+        self._tmpl = (A, B)
         return A, B
 
     def rollout(self, x0: TipState, us: np.ndarray) -> list[TipState]:

@@ -148,9 +148,9 @@ def test_jacobians_match_finite_differences(dt: float) -> None:
         for i in range(6):
             d = np.zeros(6)
             d[i] = eps
-            Bfd[:, i] = (
-                _boxminus(dyn.step(x, u + d), y0) - _boxminus(dyn.step(x, u - d), y0)
-            ) / (2 * eps)
+            Bfd[:, i] = (_boxminus(dyn.step(x, u + d), y0) - _boxminus(dyn.step(x, u - d), y0)) / (
+                2 * eps
+            )
         np.testing.assert_allclose(A, Afd, atol=1e-7)
         np.testing.assert_allclose(B, Bfd, atol=1e-7)
 
@@ -184,3 +184,39 @@ def test_validation_errors() -> None:
         TipState(p=np.zeros(2), R=np.eye(3), v=np.zeros(3), w=np.zeros(3))
     with pytest.raises(SimulationError):
         TipDynamics(0.1).step(_random_state(RNG), np.zeros(5))
+
+
+def test_exp_and_left_jacobian_match_separate() -> None:
+    from retnav.dynamics import exp_and_left_jacobian
+
+    phis = RNG.normal(size=(6, 3))
+    phis[0] = 0.0
+    phis[1] *= 1e-6
+    R, J = exp_and_left_jacobian(phis)
+    np.testing.assert_allclose(R, so3_exp(phis), atol=1e-15)
+    np.testing.assert_allclose(J, left_jacobian(phis), atol=1e-15)
+    R2, J2 = exp_and_left_jacobian(phis[2:])  # the no-small-angle branch
+    np.testing.assert_allclose(R2, so3_exp(phis[2:]), atol=1e-15)
+    np.testing.assert_allclose(J2, left_jacobian(phis[2:]), atol=1e-15)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-5, 1e-3, 0.1, 2.0])
+def test_exp_and_left_jacobian_match_their_series(scale: float) -> None:
+    """Branch-free coefficients: accurate at every angle, including near zero."""
+    from retnav.dynamics import exp_and_left_jacobian
+
+    phis = RNG.normal(size=(4, 3)) * scale
+    R, J = exp_and_left_jacobian(phis)
+    for phi, Rk, Jk in zip(phis, R, J, strict=True):
+        K = hat(phi).astype(np.longdouble)
+        term = np.eye(3, dtype=np.longdouble)
+        R_ref, J_ref = term.copy(), term.copy()
+        fact_r = fact_j = np.longdouble(1.0)
+        for n in range(1, 30):
+            term = term @ K
+            fact_r *= n
+            fact_j *= n + 1
+            R_ref += term / fact_r
+            J_ref += term / fact_j
+        np.testing.assert_allclose(Rk, R_ref.astype(float), atol=2e-15)
+        np.testing.assert_allclose(Jk, J_ref.astype(float), atol=2e-15)

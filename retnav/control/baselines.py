@@ -1,0 +1,257 @@
+"""The paper's comparison controllers.
+
+* :class:`NoChanceMPC` - the MPC loop without the retina chance constraint ("without chance
+  constraint" rows of Table I).
+* :class:`OpenSkyController` - the open-sky scheme: a straight-line approach until the tip is
+  ``switch_distance_mm`` (2 mm) from the predicted goal, then ONE DDP trajectory, planned with
+  the goal predicted at that moment and followed to its end with the DDP feedback gains but
+  without re-prediction.
+
+Both expose the :class:`retnav.control.mpc.MPCController` interface (``reset``, ``step``) and
+return :class:`retnav.control.mpc.MPCCommand`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from retnav.control.constraints import ChanceConstraintLike
+from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
+from retnav.control.problem import NavigationProblem, project_control
+from retnav.dynamics import TipDynamics, TipState, so3_log
+from retnav.errors import ConfigError, ControlError
+
+__all__ = ["NoChanceMPC", "OpenSkyConfig", "OpenSkyController"]
+
+log = logging.getLogger(__name__)
+
+
+class NoChanceMPC(MPCController):
+    """MPC navigation with the retina constraint switched off (the paper's baseline)."""
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        super().__init__(
+            replace(config if config is not None else MPCConfig(), use_chance_constraint=False)
+        )
+
+
+@dataclass
+class OpenSkyConfig(MPCConfig):
+    """Open-sky scheme settings (MPC settings are reused for the one DDP plan).
+
+    Attributes:
+        switch_distance_mm: the straight-line phase ends this far from the predicted goal, mm.
+        approach_speed_mm_s: straight-line cruise speed, mm/s (at most v_max_mm_s).
+        approach_gain_per_s: velocity-servo bandwidth of the straight-line phase, 1/s.
+    """
+
+    switch_distance_mm: float = 2.0
+    approach_speed_mm_s: float = 1.0
+    approach_gain_per_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("switch_distance_mm", "approach_speed_mm_s", "approach_gain_per_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "a positive finite number")
+        if self.approach_speed_mm_s > self.v_max_mm_s:
+            raise ConfigError(
+                "approach_speed_mm_s",
+                self.approach_speed_mm_s,
+                f"at most v_max_mm_s ({self.v_max_mm_s})",
+            )
+
+
+class OpenSkyController:
+    """Straight line to 2 mm from the goal, then one DDP trajectory without re-prediction.
+
+    Args:
+        config: settings (default :class:`OpenSkyConfig`).
+    """
+
+    def __init__(self, config: OpenSkyConfig | None = None) -> None:
+        self.config = config if config is not None else OpenSkyConfig()
+        self._mpc = MPCController(self.config)  # owns the solver settings and hover point
+        self.phase = "idle"
+        self._t_plan = 0.0
+        self._elapsed = 0.0
+        self._done: MPCCommand | None = None
+        self._p_s: np.ndarray | None = None
+        self._chance: ChanceConstraintLike | None = None
+        self._plan = None
+
+    @property
+    def elapsed_s(self) -> float:
+        """Navigation time so far, s."""
+        return self._elapsed
+
+    def reset(
+        self,
+        state: TipState,
+        goal_p: np.ndarray,
+        p_s: np.ndarray | None = None,
+        chance: ChanceConstraintLike | None = None,
+    ) -> None:
+        """Start a navigation (arguments as :meth:`MPCController.reset`)."""
+        if not state.is_finite():
+            raise ControlError("OpenSkyController.reset: state is not finite")
+        g = np.asarray(goal_p, dtype=float)
+        if g.shape != (3,) or not np.isfinite(g).all():
+            raise ControlError(f"OpenSkyController.reset: goal is not a finite (3,): {g}")
+        self._p_s = None if p_s is None else np.asarray(p_s, dtype=float)
+        self._chance = chance if self.config.use_chance_constraint else None
+        self.phase = "approach"
+        self._elapsed = 0.0
+        self._done = None
+        self._plan = None
+
+    def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
+        (log.warning if status == "safe_stop" else log.info)("open-sky %s: %s", status, reason)
+        self._done = MPCCommand(
+            u=self.config.stop_command(state), done=True, reason=reason, status=status
+        )
+        return self._done
+
+    def _approach(self, x: TipState, goal: np.ndarray) -> np.ndarray:
+        """Velocity servo along the straight line to the switch point; keeps the RCM."""
+        cfg = self.config
+        Tc = cfg.control_period_s
+        to_goal = goal - x.p
+        dist = float(np.linalg.norm(to_goal))
+        remaining = max(dist - cfg.switch_distance_mm, 0.0)
+        # cruise, then brake so as to arrive at the switch point at rest
+        speed = min(cfg.approach_speed_mm_s, math.sqrt(2.0 * 0.5 * cfg.a_max_mm_s2 * remaining))
+        v_des = speed * to_goal / max(dist, 1e-12)
+        a_v = cfg.approach_gain_per_s * (v_des - x.v)
+        if self._p_s is None:
+            w_des = np.zeros(3)
+        else:
+            # rotate the shaft toward the line through the incision point and the tip's next
+            # position: the remote-centre-of-motion condition, servoed at the same bandwidth
+            p_next = x.p + Tc * x.v + 0.5 * Tc * Tc * a_v
+            a_star = p_next - self._p_s
+            a_star /= np.linalg.norm(a_star)
+            axis = x.R[:, 2]
+            c = np.cross(axis, a_star)
+            ang = math.atan2(float(np.linalg.norm(c)), float(axis @ a_star))
+            phi = c / np.linalg.norm(c) * ang if np.linalg.norm(c) > 1e-12 else np.zeros(3)
+            w_des = phi / Tc
+        a_w = (
+            (w_des - x.w) / Tc if self._p_s is not None else cfg.approach_gain_per_s * (w_des - x.w)
+        )
+        return project_control(np.concatenate([a_v, a_w]), cfg.a_max_mm_s2, cfg.alpha_max_rad_s2)
+
+    def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
+        cfg = self.config
+        prob = NavigationProblem(cfg, x, self._mpc.hover_point(goal), self._p_s, self._chance)
+        res = self._mpc.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
+        if (
+            not res.ok
+            or res.evaluation.eq_max > cfg.max_rcm_violation_mm
+            or (res.evaluation.ineq_max > cfg.max_ineq_violation)
+        ):
+            return self._finish(
+                x,
+                "safe_stop",
+                f"safe_stop: open-sky plan failed "
+                f"({res.status}, rcm {res.evaluation.eq_max:.3g} mm, "
+                f"ineq {res.evaluation.ineq_max:.3g})",
+            )
+        # the plan is followed with feedback: make sure its gains are at the solution
+        res = self._mpc.solver.feedback_gains(prob, res)
+        self._plan = (prob, res)
+        self._t_plan = 0.0
+        self.phase = "follow"
+        return None
+
+    def _follow(self, x: TipState) -> np.ndarray | None:
+        """Feedback tracking of the stored plan at the current plan time (None: finished)."""
+        prob, res = self._plan
+        dt = prob.dt
+        k = int(self._t_plan / dt + 1e-9)
+        if k >= prob.n_knots:
+            return None
+        tau = self._t_plan - k * dt
+        xk = res.xs.state(k)
+        xr = TipDynamics(tau).step(xk, res.us[k]) if tau > 1e-12 else xk
+        dx = np.concatenate([x.p - xr.p, so3_log(x.R @ xr.R.T), x.v - xr.v, x.w - xr.w])
+        u = res.us[k] + res.K[k] @ dx
+        return project_control(u, *prob.accel_limits)
+
+    def step(
+        self,
+        state_estimate: TipState,
+        predicted_goal_p: np.ndarray,
+        predicted_distance_mm: float,
+        xy_error_px: float | None = None,
+        p_s: np.ndarray | None = None,
+    ) -> MPCCommand:
+        """One control period (arguments as :meth:`MPCController.step`).
+
+        In the follow phase the goal prediction is ignored, as in the paper; the plan ends
+        the navigation ("reached: open-sky plan completed").
+        """
+        cfg = self.config
+        if self.phase == "idle":
+            raise ControlError("OpenSkyController.step called before reset()")
+        if self._done is not None:
+            return MPCCommand(
+                u=cfg.stop_command(state_estimate),
+                done=True,
+                reason=self._done.reason,
+                status=self._done.status,
+            )
+        if not state_estimate.is_finite():
+            return self._finish(None, "safe_stop", "safe_stop: state estimate is not finite")
+        if self._elapsed >= cfg.max_duration_s - 1e-9:
+            return self._finish(state_estimate, "timeout", f"timeout: {self._elapsed:.2f} s")
+        t0 = time.perf_counter()
+        if self.phase == "approach":
+            goal = np.asarray(predicted_goal_p, dtype=float).reshape(-1)
+            if (
+                goal.shape != (3,)
+                or not np.isfinite(goal).all()
+                or not math.isfinite(float(predicted_distance_mm))
+            ):
+                return self._finish(
+                    state_estimate, "safe_stop", "safe_stop: goal prediction is not finite"
+                )
+            if p_s is not None and self._p_s is not None:
+                self._p_s = np.asarray(p_s, dtype=float)
+            if float(np.linalg.norm(goal - state_estimate.p)) > cfg.switch_distance_mm + 1e-3:
+                u = self._approach(state_estimate, goal)
+                self._elapsed += cfg.control_period_s
+                return MPCCommand(
+                    u=u,
+                    done=False,
+                    reason="approach",
+                    status="running",
+                    solve_ms=(time.perf_counter() - t0) * 1e3,
+                )
+            stop = self._plan_once(state_estimate, goal)
+            if stop is not None:
+                return stop
+        u = self._follow(state_estimate)
+        if u is None:
+            return self._finish(state_estimate, "reached", "reached: open-sky plan completed")
+        if not np.isfinite(u).all():
+            return self._finish(state_estimate, "safe_stop", "safe_stop: command not finite")
+        self._t_plan += cfg.control_period_s
+        self._elapsed += cfg.control_period_s
+        prob, res = self._plan
+        return MPCCommand(
+            u=u,
+            done=False,
+            reason="follow",
+            status="running",
+            plan=res.xs.P.copy(),
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            iterations=res.iterations,
+            rcm_residual_mm=res.evaluation.eq_max,
+        )

@@ -1,0 +1,407 @@
+"""Model-predictive navigation (paper, "Chance Constraint Incorporated DDP and MPC").
+
+Every control period (1/15 s, one camera frame) the controller receives the tip state, the
+newest goal prediction and the incision-point estimate; checks the stop conditions; re-solves
+the navigation problem over the 5 s horizon, warm-started from the previous solution shifted
+by one control period; and returns the plan's first control, which the world holds for the
+period (zero-order hold, the same ``TipDynamics``).
+
+Stop conditions (paper, intact-eye experiments; both configurable):
+    * predicted distance < ``stop_distance_mm`` (0.1 mm), or
+    * predicted distance < ``loose_stop_distance_mm`` (0.3 mm) and the XY tip error
+      < ``loose_stop_xy_px`` (2.3 px), when ``use_loose_stop`` and the error is supplied.
+Safe stop: a non-finite input, a solve that raises, fails or returns non-finite numbers, or a
+plan that violates a constraint beyond tolerance gives the zero-velocity command (the
+acceleration that brings v and w to zero over one period, limited radially to the
+acceleration limits as the robot limits it) with the reason in the command and a warning in
+the log; the ``max_duration_s`` time-out stops the same way. Once done, the controller keeps
+returning the zero-velocity command for whatever state it is given (apply it until at rest).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from retnav.control.constraints import ChanceConstraintLike
+from retnav.control.ddp import DDPOptions, DDPResult, DDPSolver, shift_controls
+from retnav.control.problem import NavigationConfig, NavigationProblem, project_control
+from retnav.dynamics import TipState
+from retnav.errors import ConfigError, ControlError
+
+__all__ = ["MPCConfig", "MPCCommand", "MPCController", "zero_velocity_command"]
+
+log = logging.getLogger(__name__)
+
+
+def _check_pos(name: str, v: object, allow_zero: bool = False) -> None:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if not ok or (v < 0 if allow_zero else v <= 0):
+        raise ConfigError(
+            name, v, "a finite number >= 0" if allow_zero else "a positive finite number"
+        )
+
+
+@dataclass
+class MPCConfig(NavigationConfig):
+    """MPC settings; the problem settings (horizon, knots, limits, weights) are inherited.
+
+    Attributes:
+        rollout: forward pass of each solve (see NavigationConfig); "model" by default here,
+            the cheaper Gauss-Newton update, since an MPC step moves little per iteration.
+        control_period_s: time the world holds each command, s (1/15: one camera frame).
+        stop_distance_mm: stop when the predicted distance is below this, mm.
+        use_loose_stop: also stop on (distance < loose_stop_distance_mm and XY error <
+            loose_stop_xy_px) when the caller supplies the XY error.
+        loose_stop_distance_mm: mm.
+        loose_stop_xy_px: pixels.
+        max_duration_s: give up (safe stop, "timeout") after this much time, s.
+        hover_offset_mm: the plan targets predicted_goal + hover_offset_mm * hover_direction,
+            just above the goal so that the tip stops without touching the retina, mm.
+        hover_direction: (3,) unit vector, robot frame ("up", +z, away from the retina).
+        use_chance_constraint: False drops the retina constraint (the paper's baseline).
+        max_iter_cold: DDP iterations of the first solve.
+        max_iter_warm: DDP iterations of each warm-started solve.
+        tol_eq_mm: solver tolerance on the RCM residual, mm.
+        max_rcm_violation_mm: a plan whose RCM residual exceeds this triggers a safe stop, mm.
+        max_ineq_violation: a plan whose worst inequality slack is below minus this triggers a
+            safe stop (mm for the retina, fraction of the limit for velocities/accelerations).
+    """
+
+    rollout: str = "model"
+    control_period_s: float = 1.0 / 15.0
+    stop_distance_mm: float = 0.1
+    use_loose_stop: bool = True
+    loose_stop_distance_mm: float = 0.3
+    loose_stop_xy_px: float = 2.3
+    max_duration_s: float = 60.0
+    hover_offset_mm: float = 0.05
+    hover_direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    use_chance_constraint: bool = True
+    max_iter_cold: int = 50
+    max_iter_warm: int = 1
+    tol_eq_mm: float = 1e-6
+    max_rcm_violation_mm: float = 0.005
+    max_ineq_violation: float = 1e-3
+    ddp: DDPOptions = field(default_factory=DDPOptions)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in (
+            "control_period_s",
+            "stop_distance_mm",
+            "loose_stop_distance_mm",
+            "loose_stop_xy_px",
+            "max_duration_s",
+            "tol_eq_mm",
+            "max_rcm_violation_mm",
+            "max_ineq_violation",
+        ):
+            _check_pos(name, getattr(self, name))
+        _check_pos("hover_offset_mm", self.hover_offset_mm, allow_zero=True)
+        if self.control_period_s > self.horizon_s:
+            raise ConfigError(
+                "control_period_s",
+                self.control_period_s,
+                f"at most the horizon ({self.horizon_s} s)",
+            )
+        d = np.asarray(self.hover_direction, dtype=float)
+        if d.shape != (3,) or not np.isfinite(d).all() or abs(np.linalg.norm(d) - 1) > 1e-6:
+            raise ConfigError("hover_direction", self.hover_direction, "a (3,) unit vector")
+        for name in ("max_iter_cold", "max_iter_warm"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ConfigError(name, v, "an integer >= 1")
+        if isinstance(self.ddp, dict):
+            self.ddp = DDPOptions(**self.ddp)
+        if not isinstance(self.ddp, DDPOptions):
+            raise ConfigError("ddp", self.ddp, "a DDPOptions")
+
+    def stop_command(self, state: TipState | None) -> np.ndarray:
+        """(6,) safe-stop accelerations for ``state`` within this config's limits."""
+        return zero_velocity_command(
+            state, self.control_period_s, self.a_max_mm_s2, self.alpha_max_rad_s2
+        )
+
+    def solver_options(self) -> DDPOptions:
+        """DDP options (``ddp``) with this config's iteration limit and RCM tolerance."""
+        return replace(self.ddp, max_iter=self.max_iter_cold, tol_eq=self.tol_eq_mm)
+
+
+@dataclass
+class MPCCommand:
+    """One control command and what produced it.
+
+    Attributes:
+        u: (6,) accelerations [mm/s^2 x3, rad/s^2 x3], robot frame, to hold for one period.
+        done: navigation finished (reached, timed out or safely stopped): keep still.
+        reason: why (e.g. "tracking", "reached: predicted distance 0.081 mm < 0.1 mm",
+            "safe_stop: solve failed (line_search_failed)").
+        status: "running", "reached", "timeout" or "safe_stop".
+        plan: (T+1, 3) planned tip positions, mm (empty (0, 3) when no solve ran).
+        solve_ms: wall time of the solve, ms (0 when none ran).
+        iterations: accepted DDP steps of the solve.
+        rcm_residual_mm: largest RCM residual of the plan (NaN without a solve or RCM).
+        chance_max: largest retina-constraint value of the plan (NaN without one).
+    """
+
+    u: np.ndarray
+    done: bool
+    reason: str
+    status: str = "running"
+    plan: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    solve_ms: float = 0.0
+    iterations: int = 0
+    rcm_residual_mm: float = float("nan")
+    chance_max: float = float("nan")
+
+    @property
+    def safe_stop(self) -> bool:
+        """True for a safety stop (not for reaching the goal)."""
+        return self.status == "safe_stop"
+
+
+def zero_velocity_command(
+    state: TipState | None,
+    period_s: float,
+    a_max_mm_s2: float = math.inf,
+    alpha_max_rad_s2: float = math.inf,
+) -> np.ndarray:
+    """(6,) accelerations [mm/s^2, rad/s^2], robot frame, toward zero velocity (safe stop).
+
+    u = -(v, w) / period_s, which stops the tip within one period, radially limited to
+    |a_v| <= a_max_mm_s2 and |a_w| <= alpha_max_rad_s2 exactly as the robot limits it (the
+    stop then takes ceil(|v| / (a_max period)) periods; keep applying the command). Zeros
+    when the state is unknown or not finite.
+    """
+    if state is None or not state.is_finite():
+        return np.zeros(6)
+    u = np.concatenate([-state.v, -state.w]) / period_s
+    return project_control(u, a_max_mm_s2, alpha_max_rad_s2)
+
+
+class MPCController:
+    """The paper's DDP-based MPC loop.
+
+    Args:
+        config: MPC settings (default :class:`MPCConfig`).
+    """
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        self.config = config if config is not None else MPCConfig()
+        self.solver = DDPSolver(self.config.solver_options())
+        self.problem: NavigationProblem | None = None
+        self._us: np.ndarray | None = None
+        self._elapsed = 0.0
+        self._done: MPCCommand | None = None
+        self.last_result: DDPResult | None = None
+
+    # ------------------------------------------------------------------ setup
+    def hover_point(self, goal_p: np.ndarray) -> np.ndarray:
+        """(3,) mm: the point the plan targets for a predicted goal (3,) mm."""
+        c = self.config
+        return np.asarray(goal_p, dtype=float) + c.hover_offset_mm * np.asarray(
+            c.hover_direction, dtype=float
+        )
+
+    def reset(
+        self,
+        state: TipState,
+        goal_p: np.ndarray,
+        p_s: np.ndarray | None = None,
+        chance: ChanceConstraintLike | None = None,
+    ) -> None:
+        """Start a navigation to the predicted goal.
+
+        Args:
+            state: current tip state estimate (robot frame: p mm, R, v mm/s, w rad/s).
+            goal_p: (3,) predicted goal, mm, robot frame (the plan targets its hover point,
+                see :meth:`hover_point`).
+            p_s: (3,) incision-point estimate, mm, robot frame, or None (open-sky eye: no
+                RCM; later ``step(p_s=...)`` values are then ignored).
+            chance: retina constraint (value <= 0 safe, e.g.
+                ``retnav.geometry.ChanceConstraint``), or None.
+
+        Raises:
+            ControlError: non-finite state, goal or incision point.
+        """
+        use = chance if self.config.use_chance_constraint else None
+        self.problem = NavigationProblem(self.config, state, self.hover_point(goal_p), p_s, use)
+        self._us = None
+        self._elapsed = 0.0
+        self._done = None
+        self.last_result = None
+
+    def set_chance(self, chance: ChanceConstraintLike | None) -> None:
+        """Replace the retina constraint mid-run (e.g. after a geometry refit)."""
+        if self.problem is None:
+            raise ControlError("MPCController.set_chance called before reset()")
+        self.problem.set_chance(chance if self.config.use_chance_constraint else None)
+
+    @property
+    def elapsed_s(self) -> float:
+        """Navigation time so far (control periods stepped), s."""
+        return self._elapsed
+
+    # ------------------------------------------------------------------- loop
+    def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
+        if status == "safe_stop":
+            log.warning("MPC safe stop after %.2f s: %s", self._elapsed, reason)
+        else:
+            log.info("MPC %s after %.2f s: %s", status, self._elapsed, reason)
+        cmd = MPCCommand(u=self.config.stop_command(state), done=True, reason=reason, status=status)
+        self._done = cmd
+        return cmd
+
+    def step(
+        self,
+        state_estimate: TipState,
+        predicted_goal_p: np.ndarray,
+        predicted_distance_mm: float,
+        xy_error_px: float | None = None,
+        p_s: np.ndarray | None = None,
+    ) -> MPCCommand:
+        """One MPC iteration.
+
+        Args:
+            state_estimate: tip state now (robot frame: p mm, R, v mm/s, w rad/s).
+            predicted_goal_p: (3,) newest goal prediction (tip + network vector d), mm,
+                robot frame.
+            predicted_distance_mm: |d|, the network's predicted distance, mm (the stop
+                conditions use it).
+            xy_error_px: XY tip-to-goal error in the image, px, or None when unknown (the
+                loose stop condition needs it).
+            p_s: (3,) newest incision-point estimate, mm, robot frame (None keeps the
+                previous one).
+
+        Returns:
+            The command: ``u`` (6,) accelerations [a_v mm/s^2, a_w rad/s^2], robot frame, to
+            hold for ``config.control_period_s`` (``World.step(u)``), within the limits.
+
+        Raises:
+            ControlError: called before :meth:`reset`.
+        """
+        if self.problem is None:
+            raise ControlError("MPCController.step called before reset()")
+        cfg = self.config
+        if self._done is not None:
+            prev = self._done
+            return MPCCommand(
+                u=cfg.stop_command(state_estimate),
+                done=True,
+                reason=prev.reason,
+                status=prev.status,
+            )
+        # --- inputs: anything non-finite is a reason to stop, never to guess
+        if not state_estimate.is_finite():
+            return self._finish(None, "safe_stop", "safe_stop: state estimate is not finite")
+        goal = np.asarray(predicted_goal_p, dtype=float).reshape(-1)
+        if goal.shape != (3,) or not np.isfinite(goal).all():
+            return self._finish(
+                state_estimate,
+                "safe_stop",
+                f"safe_stop: predicted goal is not a finite (3,) vector: {goal}",
+            )
+        dist = float(predicted_distance_mm)
+        if not math.isfinite(dist):
+            return self._finish(
+                state_estimate, "safe_stop", f"safe_stop: predicted distance is not finite: {dist}"
+            )
+        if p_s is not None and not np.isfinite(np.asarray(p_s, dtype=float)).all():
+            return self._finish(
+                state_estimate, "safe_stop", f"safe_stop: incision point is not finite: {p_s}"
+            )
+        # --- stop conditions (checked on the newest prediction, before moving again)
+        if dist < cfg.stop_distance_mm:
+            return self._finish(
+                state_estimate,
+                "reached",
+                f"reached: predicted distance {dist:.4f} mm < {cfg.stop_distance_mm} mm",
+            )
+        if (
+            cfg.use_loose_stop
+            and xy_error_px is not None
+            and math.isfinite(xy_error_px)
+            and dist < cfg.loose_stop_distance_mm
+            and xy_error_px < cfg.loose_stop_xy_px
+        ):
+            return self._finish(
+                state_estimate,
+                "reached",
+                f"reached: predicted distance {dist:.4f} mm < "
+                f"{cfg.loose_stop_distance_mm} mm and XY error "
+                f"{xy_error_px:.2f} px < {cfg.loose_stop_xy_px} px",
+            )
+        if self._elapsed >= cfg.max_duration_s - 1e-9:
+            return self._finish(
+                state_estimate,
+                "timeout",
+                f"timeout: {self._elapsed:.2f} s >= {cfg.max_duration_s} s",
+            )
+        # --- re-plan
+        prob = self.problem
+        try:
+            prob.set_initial_state(state_estimate)
+            prob.set_goal(self.hover_point(goal))
+            if p_s is not None and prob.p_s is not None:
+                prob.set_rcm_point(p_s)
+            t0 = time.perf_counter()
+            if self._us is None:
+                res = self.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
+            else:
+                warm = shift_controls(self._us, cfg.control_period_s / prob.dt)
+                res = self.solver.solve(prob, warm, max_iter=cfg.max_iter_warm)
+            solve_ms = (time.perf_counter() - t0) * 1e3
+        except Exception as exc:  # any failure of the plan is a reason to stop, not to crash
+            return self._finish(
+                state_estimate,
+                "safe_stop",
+                f"safe_stop: solve raised {type(exc).__name__}: {exc}",
+            )
+        self.last_result = res
+        self._elapsed += cfg.control_period_s
+        if not res.ok:
+            return self._finish(
+                state_estimate, "safe_stop", f"safe_stop: solve failed ({res.status})"
+            )
+        ev = res.evaluation
+        if ev.eq_max > cfg.max_rcm_violation_mm:
+            return self._finish(
+                state_estimate,
+                "safe_stop",
+                f"safe_stop: plan violates the RCM by {ev.eq_max * 1e3:.2f} um "
+                f"> {cfg.max_rcm_violation_mm * 1e3:.2f} um",
+            )
+        if ev.ineq_max > cfg.max_ineq_violation:
+            return self._finish(
+                state_estimate,
+                "safe_stop",
+                f"safe_stop: plan violates an inequality by {ev.ineq_max:.3g} "
+                f"> {cfg.max_ineq_violation}",
+            )
+        u = res.us[0]
+        if not np.isfinite(u).all():
+            return self._finish(state_estimate, "safe_stop", "safe_stop: command is not finite")
+        # radial projection onto the limits (the barrier keeps the plan inside; this guards)
+        u = project_control(u, *prob.accel_limits)
+        self._us = res.us
+        diag = prob.diagnostics(res.xs, res.us)
+        return MPCCommand(
+            u=u,
+            done=False,
+            reason="tracking",
+            status="running",
+            plan=res.xs.P.copy(),
+            solve_ms=solve_ms,
+            iterations=res.iterations,
+            rcm_residual_mm=float(np.nanmax(diag["rcm_error_mm"]))
+            if prob.p_s is not None
+            else float("nan"),
+            chance_max=float(np.max(diag["chance_value"][1:]))
+            if prob.chance is not None
+            else float("nan"),
+        )

@@ -1,0 +1,241 @@
+"""MPC closed loop on the pure dynamics (no simulator), stop conditions, safe stops, baselines."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+from control_scenarios import make_scenario
+
+from retnav.control.baselines import NoChanceMPC, OpenSkyConfig, OpenSkyController
+from retnav.control.constraints import rcm_error_mm
+from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
+from retnav.dynamics import TipDynamics, TipState
+from retnav.errors import ConfigError, ControlError
+
+PERIOD = 1.0 / 15.0
+
+
+def _world_step(x: TipState, u: np.ndarray) -> TipState:
+    """The world: the command held for one period, integrated at 1 kHz."""
+    fine = TipDynamics(PERIOD / 67)
+    for _ in range(67):
+        x = fine.step(x, u)
+    return x
+
+
+def _run(ctrl, sc, goal_fn=None, max_steps=600, xy_px=None):
+    x = sc.x0
+    worst_g, worst_rcm, cmds = -np.inf, 0.0, []
+    for _ in range(max_steps):
+        goal = sc.goal if goal_fn is None else goal_fn(x)
+        cmd = ctrl.step(
+            x,
+            goal,
+            float(np.linalg.norm(sc.goal - x.p)),
+            None if xy_px is None else xy_px(x),
+            sc.p_s,
+        )
+        cmds.append(cmd)
+        x = _world_step(x, cmd.u)
+        worst_g = max(worst_g, float(sc.chance.value(x.p[None])[0]))
+        worst_rcm = max(worst_rcm, float(rcm_error_mm(x.p[None], x.R[None], sc.p_s)[0]))
+        if cmd.done:
+            break
+    return x, cmds, worst_g, worst_rcm
+
+
+def test_mpc_reaches_the_goal_without_touching_the_retina() -> None:
+    sc = make_scenario(start_offset=(0.5, -0.3, 3.0))
+    ctrl = MPCController(MPCConfig(use_loose_stop=False))
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    x, cmds, worst_g, worst_rcm = _run(ctrl, sc)
+    last = cmds[-1]
+    assert last.done and last.status == "reached", last.reason
+    assert np.linalg.norm(sc.goal - x.p) < 0.1 + 0.01  # stopped within the stop distance
+    assert worst_g < 0.0  # never past the retina (stand-in constraint)
+    assert worst_rcm < 2e-3  # the shaft stays through the incision point (2 um)
+    assert np.linalg.norm(x.v) < 1e-9  # the stop command brings the tip to rest
+    running = [c for c in cmds if not c.done]
+    cfg = MPCConfig()
+    assert all(np.linalg.norm(c.u[:3]) <= cfg.a_max_mm_s2 + 1e-12 for c in running)
+    assert all(np.linalg.norm(c.u[3:]) <= cfg.alpha_max_rad_s2 + 1e-12 for c in running)
+    assert all(c.plan.shape == (51, 3) for c in running)
+    assert ctrl.elapsed_s < 20.0
+
+
+def test_loose_stop_condition() -> None:
+    sc = make_scenario(start_offset=(0.05, 0.0, 0.35))
+    cfg = MPCConfig()
+    ctrl = MPCController(cfg)
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    cmd = ctrl.step(sc.x0, sc.goal, 0.25, 1.5, sc.p_s)  # 0.25 mm < 0.3 and 1.5 px < 2.3
+    assert cmd.done and cmd.status == "reached" and "px" in cmd.reason
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    cmd = ctrl.step(sc.x0, sc.goal, 0.25, 3.0, sc.p_s)  # XY error too large: keep going
+    assert not cmd.done
+    strict = MPCController(MPCConfig(use_loose_stop=False))
+    strict.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    assert not strict.step(sc.x0, sc.goal, 0.25, 1.5, sc.p_s).done
+
+
+def test_safe_stop_on_nan_goal(caplog: pytest.LogCaptureFixture) -> None:
+    sc = make_scenario(v0=(0.3, 0.0, -0.6))
+    ctrl = MPCController()
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    first = ctrl.step(sc.x0, sc.goal, 3.0, None, sc.p_s)
+    assert not first.done
+    x = _world_step(sc.x0, first.u)
+    with caplog.at_level(logging.WARNING, logger="retnav.control.mpc"):
+        cmd = ctrl.step(x, np.array([np.nan, 0.0, 0.0]), 2.9, None, sc.p_s)
+    assert cmd.done and cmd.safe_stop and "not a finite" in cmd.reason
+    assert any("safe stop" in r.message for r in caplog.records)
+    # the stop command decelerates within the limits and reaches rest, and stays stopped
+    cfg = ctrl.config
+    y, u = x, cmd.u
+    n_periods = int(np.ceil(np.linalg.norm(x.v) / (cfg.a_max_mm_s2 * PERIOD))) + 1
+    for _ in range(n_periods):
+        assert np.linalg.norm(u[:3]) <= cfg.a_max_mm_s2 + 1e-12
+        assert np.linalg.norm(u[3:]) <= cfg.alpha_max_rad_s2 + 1e-12
+        speed = np.linalg.norm(y.v)
+        y = TipDynamics(PERIOD).step(y, u)
+        assert np.linalg.norm(y.v) < speed or speed == 0.0
+        again = ctrl.step(y, sc.goal, 2.9, None, sc.p_s)
+        assert again.done and again.safe_stop and again.reason == cmd.reason
+        u = again.u
+    np.testing.assert_allclose(y.v, 0.0, atol=1e-12)
+    np.testing.assert_allclose(y.w, 0.0, atol=1e-12)
+    np.testing.assert_allclose(u, 0.0, atol=1e-12)
+
+
+class _BrokenConstraint:
+    """A retina constraint that turns NaN (or raises) for heights in (z_ok, z_bad)."""
+
+    def __init__(self, inner, z_ok: float, z_bad: float, raise_error: bool = False) -> None:
+        self.inner, self.z_ok, self.z_bad, self.raise_error = inner, z_ok, z_bad, raise_error
+
+    def _check(self, p: np.ndarray) -> np.ndarray:
+        p = np.atleast_2d(p)
+        bad = (p[:, 2] < self.z_bad) & (p[:, 2] > self.z_ok)
+        if self.raise_error and bad.any():
+            raise RuntimeError("geometry exploded")
+        return bad
+
+    def value(self, p):
+        v = np.array(self.inner.value(p), dtype=float)
+        v[self._check(p)] = np.nan
+        return v
+
+    def value_and_gradient(self, p):
+        v, g = self.inner.value_and_gradient(p)
+        bad = self._check(p)
+        v, g = np.array(v, dtype=float), np.array(g, dtype=float)
+        v[bad], g[bad] = np.nan, np.nan
+        return v, g
+
+    def gradient(self, p):
+        return self.value_and_gradient(p)[1]
+
+    def hessian(self, p):
+        return self.inner.hessian(p)
+
+
+@pytest.mark.parametrize(
+    ("mode", "reason"),
+    [
+        ("nan_below", "solve failed (line_search_failed)"),  # every step makes it NaN
+        ("nan_here", "solve failed (nonfinite)"),  # NaN at the start already
+        ("raise", "solve raised RuntimeError: geometry exploded"),
+    ],
+)
+def test_safe_stop_when_the_solve_fails(mode: str, reason: str, caplog) -> None:
+    sc = make_scenario(start_offset=(0.2, 0.1, 0.5))
+    ctrl = MPCController()
+    z_bad = sc.x0.p[2] + (0.01 if mode == "nan_here" else -0.01)
+    # fine at the goal, broken on the way down to it
+    broken = _BrokenConstraint(sc.chance, sc.goal[2] + 0.2, z_bad, raise_error=mode == "raise")
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    ctrl.set_chance(broken)
+    with caplog.at_level(logging.WARNING, logger="retnav.control.mpc"):
+        cmd = ctrl.step(sc.x0, sc.goal, 0.5, None, sc.p_s)
+    assert cmd.done and cmd.safe_stop and reason in cmd.reason, cmd.reason
+    assert any("safe stop" in r.message for r in caplog.records)
+    np.testing.assert_allclose(cmd.u, 0.0, atol=1e-12)  # at rest already: zero command
+
+
+def test_safe_stop_on_nan_distance_and_state() -> None:
+    sc = make_scenario()
+    ctrl = MPCController()
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    assert ctrl.step(sc.x0, sc.goal, float("nan")).safe_stop
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    bad = TipState(p=np.array([np.nan, 0, 0]), R=np.eye(3), v=np.zeros(3), w=np.zeros(3))
+    cmd = ctrl.step(bad, sc.goal, 1.0)
+    assert cmd.safe_stop and np.all(cmd.u == 0.0)
+
+
+def test_safe_stop_when_the_plan_violates_the_retina() -> None:
+    # 3 mm/s toward the retina 0.3 mm above it cannot stop in time within a_max
+    sc = make_scenario(start_offset=(0.0, 0.0, 0.25), v0=(0.0, 0.0, -2.99))
+    ctrl = MPCController()
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    cmd = ctrl.step(sc.x0, sc.goal, 0.3, None, sc.p_s)
+    assert cmd.done and cmd.safe_stop and "violates" in cmd.reason
+
+
+def test_timeout() -> None:
+    sc = make_scenario()
+    ctrl = MPCController(MPCConfig(max_duration_s=0.2))
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    _, cmds, _, _ = _run(ctrl, sc, max_steps=10)
+    assert cmds[-1].status == "timeout" and len(cmds) == 4
+
+
+def test_step_before_reset_and_config_validation() -> None:
+    with pytest.raises(ControlError):
+        MPCController().step(make_scenario().x0, np.zeros(3), 1.0)
+    for kw in (
+        {"control_period_s": 0.0},
+        {"stop_distance_mm": -0.1},
+        {"hover_direction": (0.0, 0.0, 2.0)},
+        {"max_iter_warm": 0},
+        {"control_period_s": 10.0},
+    ):
+        with pytest.raises(ConfigError):
+            MPCConfig(**kw)
+    assert isinstance(MPCCommand(u=np.zeros(6), done=False, reason="x").plan, np.ndarray)
+
+
+def test_no_chance_baseline_ignores_the_retina() -> None:
+    sc = make_scenario(start_offset=(0.2, 0.1, 0.5), v0=(0.0, 0.0, -2.0))
+    base = NoChanceMPC()
+    base.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    assert base.problem.chance is None
+    first = base.step(sc.x0, sc.goal, 0.5, None, sc.p_s)
+    assert np.max(sc.chance.value(first.plan)) > 0.0  # its plan dives through the retina
+    safe = MPCController()
+    safe.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    assert np.max(sc.chance.value(safe.step(sc.x0, sc.goal, 0.5, None, sc.p_s).plan)) <= 0.0
+
+
+def test_open_sky_scheme() -> None:
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0))
+    ctrl.reset(sc.x0, sc.goal, None, sc.chance)  # open sky: no incision point
+    goal_calls = []
+
+    def goal_fn(x):
+        goal_calls.append(ctrl.phase)
+        return sc.goal
+
+    x, cmds, worst_g, _ = _run(ctrl, sc, goal_fn=goal_fn, max_steps=900)
+    reasons = [c.reason for c in cmds]
+    assert reasons[0] == "approach" and "follow" in reasons
+    i_follow = reasons.index("follow")
+    # the straight line ended ~2 mm from the goal, and the plan was made only once
+    assert 1.9 < np.linalg.norm(sc.goal - cmds[i_follow].plan[0]) < 2.1
+    assert all(np.array_equal(c.plan, cmds[i_follow].plan) for c in cmds[i_follow:-1])
+    assert cmds[-1].status == "reached" and "completed" in cmds[-1].reason
+    assert np.linalg.norm(x.p - (sc.goal + np.array([0, 0, 0.05]))) < 0.02
+    assert worst_g < 0.0
