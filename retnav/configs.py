@@ -131,10 +131,19 @@ def register() -> ConfigStore:
     cs.store(name="render_schema", node=RenderApp)
     cs.store(name="collect_schema", node=CollectApp)
     cs.store(name="prepare_schema", node=PrepareApp)
-    try:  # stages that are present register their own groups
-        from retnav.model.config import register_configs
+    from retnav.data.config import DataConfig
+    from retnav.eval.evaluate import EvaluateApp
+    from retnav.model.config import register_configs
+    from retnav.model.train import TrainApp
 
-        register_configs(cs)
+    register_configs(cs)
+    cs.store(group="data", name="data_schema", node=DataConfig)
+    cs.store(name="train_schema", node=TrainApp)
+    cs.store(name="evaluate_schema", node=EvaluateApp)
+    try:  # the navigation stage registers its own groups
+        from retnav.nav.config import register_configs as register_nav
+
+        register_nav(cs)
     except ImportError:
         pass
     return cs

@@ -52,8 +52,63 @@ def render_heights(out_dir: str, seed: int = 3) -> list[dict]:
     return rows
 
 
+def _step(title: str) -> float:
+    print(f"\n[demo] {title}", flush=True)
+    return time.time()
+
+
+def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dict:
+    """The whole chain on small settings: collect, prepare, train, export, evaluate, navigate.
+
+    Returns the paths of what it wrote (also printed at the end).
+    """
+    from retnav.cli import run_collect
+    from retnav.configs import load
+    from retnav.model.train import run_train
+    from retnav.nav.runner import run_protocol
+
+    paths: dict = {}
+    t = _step("collecting 2 open-sky eyes x 10 straight-line trajectories to MCAP, then the "
+              "training cache")
+    rec = os.path.join(out_dir, "recordings")
+    app = load("collect", ["eye=open_sky", "eye.seed=100", "collect.num_eyes=2",
+                           "collect.trajectories_per_eye=10", f"output_dir={rec}", "stage=all",
+                           "collect.workers=2"])
+    got = run_collect(app)
+    paths["recordings"] = os.path.join(rec, "open_sky")
+    paths["cache"] = got["cache"]
+    print(f"[demo] {got['n_samples']} samples in {time.time() - t:.0f} s")
+
+    t = _step(f"training a small ResNet-18 for about {train_minutes:g} min, exporting it and "
+              "evaluating it by distance group")
+    run_dir = os.path.join(out_dir, "run")
+    tr = load("train", [f"data.cache_dir={got['cache']}", f"output_dir={run_dir}",
+                        "trainer.max_epochs=40", f"max_time_min={train_minutes}",
+                        "data.batch_size=32", "trainer.log_every_n_steps=10",
+                        "checkpoint_every_n_steps=50", "eval_max_samples=400",
+                        "model.lr=0.002"])
+    summary = run_train(tr)
+    paths["artifact"] = summary["artifact"]
+    paths["evaluation"] = summary["evaluation"]["report"]
+    print(f"[demo] trained {summary['epochs']} epochs in {time.time() - t:.0f} s")
+
+    for kind, extra in (("network", [f"predictor.path={summary['artifact']}"]), ("oracle", [])):
+        t = _step(f"navigating protocol open_sky_cc to {n_goals} goals with the {kind} predictor")
+        nav_dir = os.path.join(out_dir, f"navigate_{kind}")
+        nav = load("navigate", ["protocol=open_sky_cc", f"predictor={kind}", *extra,
+                                f"protocol.n_goals={n_goals}", "eye.seed=100",
+                                f"output_dir={nav_dir}", "protocol.record=true",
+                                "protocol.record_every=3"])
+        s = run_protocol(nav)
+        paths[f"navigate_{kind}"] = os.path.join(nav_dir, "report.md")
+        print(f"[demo] {kind}: {s['reached']}/{s['n_goals']} reached, {s['hits']} hits, mean X/Y "
+              f"error {s['mean_x_error_mm'] or float('nan'):.3f}/"
+              f"{s['mean_y_error_mm'] or float('nan'):.3f} mm ({time.time() - t:.0f} s)")
+    return paths
+
+
 def main() -> int:
-    out_dir = os.path.abspath(os.environ.get("RETNAV_DEMO_DIR", "data/demo"))
+    out_dir = os.environ.get("RETNAV_DEMO_DIR", os.path.join("data", "demo"))
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.time()
     print(f"[demo] rendering both eye kinds at {HEIGHTS_MM} mm -> {out_dir}", flush=True)
@@ -65,7 +120,14 @@ def main() -> int:
         )
     with open(os.path.join(out_dir, "render_summary.json"), "w") as fh:
         json.dump(rows, fh, indent=1)
-    print(f"[demo] done in {time.time() - t0:.0f} s; pictures: {out_dir}/*_heights.png")
+    minutes = float(os.environ.get("RETNAV_DEMO_TRAIN_MIN", "3"))
+    paths = run_chain(out_dir, train_minutes=minutes)
+    print(f"\n[demo] done in {time.time() - t0:.0f} s. Where to look:")
+    print(f"  pictures of the eyes     {out_dir}/*_heights.png")
+    print(f"  recordings (Foxglove)    {paths['recordings']}/*.mcap")
+    print(f"  evaluation report        {paths['evaluation']}")
+    print(f"  navigation, network      {paths['navigate_network']}")
+    print(f"  navigation, oracle       {paths['navigate_oracle']}")
     return 0
 
 

@@ -4,8 +4,8 @@
 uint8 tensors already in memory (the ceiling). :func:`pipeline_samples_per_s` is the hook
 for the data pipeline: the same training step fed from a real ``DataLoader``; the issue's
 ``pipeline_ratio`` = pipeline / model, measured in the same run at the same batch size
-(goal >= 0.9). Until a real pipeline passes its loader to :func:`run`, ``pipeline_ratio``
-is ``null`` with a ``note``. Medians over steps, ``time.perf_counter``; nothing is asserted.
+(goal >= 0.9). Without a loader, :func:`run` records a small cache and measures the real
+``RetinaDataModule`` pipeline on it. Medians over steps, ``time.perf_counter``; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -123,6 +123,30 @@ def pipeline_samples_per_s(loader: Iterable[dict[str, torch.Tensor]], *,
     return samples / (time.perf_counter() - t0)
 
 
+def real_loader(input_size: int, batch_size: int, folder: str) -> Iterable[dict[str, Any]]:
+    """The real training pipeline over a small freshly recorded cache in ``folder``: one
+    open-sky eye, six trajectories, prepared at ``input_size`` and served by the same
+    ``RetinaDataModule`` training uses; cycles over epochs without end."""
+    from retnav.configs import load
+    from retnav.data.cache import prepare_cache
+    from retnav.data.collect import collect
+    from retnav.data.config import DataConfig
+    from retnav.data.dataset import RetinaDataModule
+
+    app = load("collect", ["eye=open_sky", "eye.seed=900", "collect.num_eyes=1",
+                           "collect.trajectories_per_eye=6", "collect.workers=1",
+                           "collect.progress=false", f"prepare.image_size={input_size}",
+                           "prepare.progress=false"])
+    collect(app.world_config(), app.collect, folder, app.eye.seed)
+    cache = f"{folder}/cache"
+    prepare_cache(f"{folder}/open_sky", cache, app.prepare)
+    dm = RetinaDataModule(DataConfig(cache_dir=cache, batch_size=batch_size, val_fraction=0.0),
+                          image_size=input_size)
+    dm.setup("fit")
+    loader = dm.train_dataloader()
+    return itertools.chain.from_iterable(itertools.repeat(loader))
+
+
 def run(small: bool = False, loader: Iterable[dict[str, torch.Tensor]] | None = None,
         batch_size: int | None = None) -> list[dict]:
     """One JSON row: model throughput and, given a real ``loader``, the pipeline ratio.
@@ -156,15 +180,25 @@ def run(small: bool = False, loader: Iterable[dict[str, torch.Tensor]] | None = 
         "model_step_ms": round(step_ms, 1),
         "goal_pipeline_ratio": GOAL_PIPELINE_RATIO,
     }
+    tmp = None
+    if loader is None:
+        import tempfile
+
+        tmp = tempfile.TemporaryDirectory(prefix="retnav-bench-train-")
+        try:
+            loader = real_loader(cfg.input_size, batch_size, tmp.name)
+        except Exception as exc:  # the model figure stands on its own; say why there is no ratio
+            row["note"] = f"could not build the real data pipeline: {exc}"
+            loader = None
     if loader is None:
         row["pipeline_samples_per_s"] = None
         row["pipeline_ratio"] = None
-        row["note"] = ("no real data pipeline measured: the data pipeline calls "
-                       "retnav.bench.train.pipeline_samples_per_s(loader) or "
-                       "run(loader=...) to fill pipeline_ratio")
     else:
         pps = pipeline_samples_per_s(loader, model_cfg=cfg, n_batches=steps * 3,
                                      warmup=warmup)
         row["pipeline_samples_per_s"] = round(pps, 2)
         row["pipeline_ratio"] = round(pps / sps, 3)
+        row["pipeline"] = "RetinaDataModule over a freshly recorded open-sky cache"
+    if tmp is not None:
+        tmp.cleanup()
     return [row]

@@ -68,6 +68,10 @@ class MPCConfig(NavigationConfig):
         max_iter_warm: DDP iterations of each warm-started solve.
         tol_eq_mm: solver tolerance on the RCM residual, mm.
         max_rcm_violation_mm: a plan whose RCM residual exceeds this triggers a safe stop, mm.
+        max_plan_failures: consecutive failed plans (solve failed or raised, a violated
+            constraint, a non-finite command) before the navigation ends in a safe stop; each
+            failed plan before that holds the tip still for the period (zero velocity) and
+            the next period re-plans from a cold start. 1 = stop at the first failure.
         max_ineq_violation: a plan whose worst inequality slack is below minus this triggers a
             safe stop (mm for the retina, fraction of the limit for velocities/accelerations).
     """
@@ -87,6 +91,7 @@ class MPCConfig(NavigationConfig):
     tol_eq_mm: float = 1e-6
     max_rcm_violation_mm: float = 0.005
     max_ineq_violation: float = 1e-3
+    max_plan_failures: int = 1
     ddp: DDPOptions = field(default_factory=DDPOptions)
 
     def __post_init__(self) -> None:
@@ -112,7 +117,7 @@ class MPCConfig(NavigationConfig):
         d = np.asarray(self.hover_direction, dtype=float)
         if d.shape != (3,) or not np.isfinite(d).all() or abs(np.linalg.norm(d) - 1) > 1e-6:
             raise ConfigError("hover_direction", self.hover_direction, "a (3,) unit vector")
-        for name in ("max_iter_cold", "max_iter_warm"):
+        for name in ("max_iter_cold", "max_iter_warm", "max_plan_failures"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(name, v, "an integer >= 1")
@@ -198,6 +203,7 @@ class MPCController:
         self._us: np.ndarray | None = None
         self._elapsed = 0.0
         self._done: MPCCommand | None = None
+        self._failures = 0
         self.last_result: DDPResult | None = None
 
     # ------------------------------------------------------------------ setup
@@ -234,6 +240,7 @@ class MPCController:
         self._us = None
         self._elapsed = 0.0
         self._done = None
+        self._failures = 0
         self.last_result = None
 
     def set_chance(self, chance: ChanceConstraintLike | None) -> None:
@@ -256,6 +263,17 @@ class MPCController:
         cmd = MPCCommand(u=self.config.stop_command(state), done=True, reason=reason, status=status)
         self._done = cmd
         return cmd
+
+    def _plan_failed(self, state: TipState, reason: str) -> MPCCommand:
+        """A failed plan: hold still and re-plan cold next period, or stop for good."""
+        self._failures += 1
+        if self._failures >= self.config.max_plan_failures:
+            return self._finish(state, "safe_stop", reason)
+        log.warning("MPC plan failed after %.2f s (%d of %d): %s; holding still", self._elapsed,
+                    self._failures, self.config.max_plan_failures, reason)
+        self._us = None
+        return MPCCommand(u=self.config.stop_command(state), done=False,
+                          reason=reason.replace("safe_stop", "hold", 1), status="holding")
 
     def step(
         self,
@@ -357,38 +375,35 @@ class MPCController:
                 res = self.solver.solve(prob, warm, max_iter=cfg.max_iter_warm)
             solve_ms = (time.perf_counter() - t0) * 1e3
         except Exception as exc:  # any failure of the plan is a reason to stop, not to crash
-            return self._finish(
+            self._elapsed += cfg.control_period_s
+            return self._plan_failed(
                 state_estimate,
-                "safe_stop",
                 f"safe_stop: solve raised {type(exc).__name__}: {exc}",
             )
         self.last_result = res
         self._elapsed += cfg.control_period_s
         if not res.ok:
-            return self._finish(
-                state_estimate, "safe_stop", f"safe_stop: solve failed ({res.status})"
-            )
+            return self._plan_failed(state_estimate, f"safe_stop: solve failed ({res.status})")
         ev = res.evaluation
         if ev.eq_max > cfg.max_rcm_violation_mm:
-            return self._finish(
+            return self._plan_failed(
                 state_estimate,
-                "safe_stop",
                 f"safe_stop: plan violates the RCM by {ev.eq_max * 1e3:.2f} um "
                 f"> {cfg.max_rcm_violation_mm * 1e3:.2f} um",
             )
         if ev.ineq_max > cfg.max_ineq_violation:
-            return self._finish(
+            return self._plan_failed(
                 state_estimate,
-                "safe_stop",
                 f"safe_stop: plan violates an inequality by {ev.ineq_max:.3g} "
                 f"> {cfg.max_ineq_violation}",
             )
         u = res.us[0]
         if not np.isfinite(u).all():
-            return self._finish(state_estimate, "safe_stop", "safe_stop: command is not finite")
+            return self._plan_failed(state_estimate, "safe_stop: command is not finite")
         # radial projection onto the limits (the barrier keeps the plan inside; this guards)
         u = project_control(u, *prob.accel_limits)
         self._us = res.us
+        self._failures = 0
         diag = prob.diagnostics(res.xs, res.us)
         return MPCCommand(
             u=u,

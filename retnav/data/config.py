@@ -118,3 +118,37 @@ class PrepareConfig:
             float(self.bin_width_mm),
             tuple(int(n) for n in self.n_bins),
         )
+
+
+@dataclass
+class Augment:
+    """Photometric augmentation (off by default): brightness/contrast jitter and noise."""
+
+    brightness: float = 0.0
+    contrast: float = 0.0
+    noise_std: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.brightness > 0 or self.contrast > 0 or self.noise_std > 0
+
+
+@dataclass
+class DataConfig:
+    """The training data: which cache, how it is split and batched."""
+
+    cache_dir: str = "data/cache/open_sky"
+    batch_size: int = 64
+    num_workers: int = 0
+    val_fraction: float = 0.25
+    split_seed: int = 0
+    holdout_eyes: list[int] = field(default_factory=list)
+    augment: Augment = field(default_factory=Augment)
+
+    def validate(self, prefix: str = "data.") -> None:
+        if not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise ConfigError(f"{prefix}batch_size", self.batch_size, "a positive integer")
+        if not isinstance(self.num_workers, int) or self.num_workers < 0:
+            raise ConfigError(f"{prefix}num_workers", self.num_workers, "an integer >= 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"{prefix}val_fraction", self.val_fraction, "a fraction in [0, 1)")

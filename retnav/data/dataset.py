@@ -9,7 +9,6 @@ second; the 4-channel input (RGB + goal layer) is built on the training device b
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -17,7 +16,11 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from retnav.data.cache import Cache, load_cache
+from retnav.data.config import Augment, DataConfig
 from retnav.errors import ConfigError
+
+__all__ = ["Augment", "CacheDataset", "DataConfig", "RetinaDataModule", "make_loader",
+           "split_by_trajectory"]
 
 
 def split_by_trajectory(
@@ -43,19 +46,6 @@ def split_by_trajectory(
     is_val = np.isin(traj_id, val_trajs) & ~hold
     idx = np.arange(len(traj_id))
     return idx[~hold & ~is_val], idx[is_val], idx[hold]
-
-
-@dataclass
-class Augment:
-    """Photometric augmentation (off by default): brightness/contrast jitter and noise."""
-
-    brightness: float = 0.0
-    contrast: float = 0.0
-    noise_std: float = 0.0
-
-    @property
-    def active(self) -> bool:
-        return self.brightness > 0 or self.contrast > 0 or self.noise_std > 0
 
 
 class CacheDataset(Dataset):
@@ -149,27 +139,6 @@ class BatchSampler(Sampler[list[int]]):
 
 def _identity(batch: Any) -> Any:
     return batch
-
-
-@dataclass
-class DataConfig:
-    """The training data: which cache, how it is split and batched."""
-
-    cache_dir: str = "data/cache/open_sky"
-    batch_size: int = 64
-    num_workers: int = 0
-    val_fraction: float = 0.25
-    split_seed: int = 0
-    holdout_eyes: list[int] = field(default_factory=list)
-    augment: Augment = field(default_factory=Augment)
-
-    def validate(self, prefix: str = "data.") -> None:
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ConfigError(f"{prefix}batch_size", self.batch_size, "a positive integer")
-        if not isinstance(self.num_workers, int) or self.num_workers < 0:
-            raise ConfigError(f"{prefix}num_workers", self.num_workers, "an integer >= 0")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError(f"{prefix}val_fraction", self.val_fraction, "a fraction in [0, 1)")
 
 
 def make_loader(

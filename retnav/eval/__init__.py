@@ -1,0 +1,1 @@
+"""Evaluation of trained networks: error by distance group, box plots, reports."""

@@ -157,6 +157,7 @@ def export_model(
     formats: tuple[str, ...] = ("torchscript", "onnx"),
     model_config: ModelConfig | None = None,
     overwrite: bool = True,
+    training: Mapping[str, Any] | None = None,
 ) -> Path:
     """Export a network to an artifact directory (see the module docstring).
 
@@ -173,6 +174,8 @@ def export_model(
         formats: a non-empty subset of ("torchscript", "onnx"); TorchScript is always written.
         model_config: the config of a bare :class:`GoalNet`.
         overwrite: replace an existing artifact at ``path``.
+        training: how the model was trained (data config, split, metrics; JSON dict),
+            stored as the sidecar's ``training`` so evaluation can rebuild the same split.
 
     Returns:
         the artifact directory. Exported outputs are checked against the PyTorch model on
@@ -191,6 +194,7 @@ def export_model(
     cfg.validate()
     spec = cfg.bin_spec()
     vet = _json_table("val_error_table", val_error_table)
+    train_info = _json_table("training", training)
     s2 = _json_table("sigma2_table", sigma2_table)
     _check_sigma2(s2)
 
@@ -276,6 +280,7 @@ def export_model(
             "outputs": list(OUTPUT_NAMES),
             "files": files,
             "parity_max_abs": parity,
+            "training": train_info,
         }
         text = json.dumps(meta, indent=2, allow_nan=False)
         (tmp / SIDECAR_NAME).write_text(text + "\n")
@@ -492,3 +497,33 @@ def _verify(pred: NetworkPredictor, model_path: Path) -> None:
             f"{model_path}: the model's decoded d differs by {gap:.3g} mm from decoding its "
             "logits with the sidecar's bin spec (lo_mm/width_mm mismatch); mismatched artifact"
         )
+
+
+def update_sidecar(path: str | os.PathLike, *, val_error_table: Mapping[str, Any] | None = None,
+                   sigma2_table: Mapping[str, Any] | None = None,
+                   evaluation: Mapping[str, Any] | None = None) -> Path:
+    """Write an evaluation's tables into an artifact's sidecar (atomically, by rename).
+
+    Args:
+        path: the artifact directory (or its sidecar).
+        val_error_table: the validation error table (JSON dict), replaces the sidecar's.
+        sigma2_table: ``{"edges_mm": [...], "sigma2_mm2": (G, 3)}``, the geometry weights.
+        evaluation: where and when the tables were measured (JSON dict).
+
+    Returns:
+        the sidecar path. The model files are not touched, so their SHA-256 still match.
+    """
+    meta = read_sidecar(path)
+    sc = Path(meta.pop("_sidecar_path"))
+    if val_error_table is not None:
+        meta["val_error_table"] = _json_table("val_error_table", val_error_table)
+    if sigma2_table is not None:
+        s2 = _json_table("sigma2_table", sigma2_table)
+        _check_sigma2(s2)
+        meta["sigma2_table"] = s2
+    if evaluation is not None:
+        meta["evaluation"] = _json_table("evaluation", evaluation)
+    tmp = sc.with_name(f".{sc.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, sc)
+    return sc

@@ -90,6 +90,7 @@ class GoalNet(nn.Module):
         self.binary_mask: bool = cfg.mask == "binary"
         self.mask_sigma_px: float = float(cfg.mask_sigma_px)
         self.use_argmax: bool = cfg.decode == "argmax"
+        self.channels_last: bool = bool(cfg.channels_last)
         self.n_bins: list[int] = [int(n) for n in spec.n_bins]
         self.register_buffer("mean", torch.tensor(cfg.mean, dtype=torch.float32))
         self.register_buffer("std", torch.tensor(cfg.std, dtype=torch.float32))
@@ -154,6 +155,8 @@ class EarlyFusionNet(GoalNet):
             ],
             dim=1,
         )
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         f = self.backbone(x)
         return (
             self.head_x(f).reshape(b, n, self.n_bins[0]),
@@ -196,7 +199,10 @@ class LateFusionNet(GoalNet):
         """Goal-independent part, once per image: uint8 (B, S, S, 3) ->
         projected features (B, h*w, C), pooled features (B, 512), cell centres (h*w, 2) px."""
         s = image.shape[1]
-        f = self.layers(self.stem(normalise_rgb(image, self.mean, self.std)))
+        x = normalise_rgb(image, self.mean, self.std)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        f = self.layers(self.stem(x))
         h = f.shape[2]
         w = f.shape[3]
         p = self.proj(f).flatten(2).transpose(1, 2)  # (B, h*w, C)
@@ -245,8 +251,12 @@ def build_net(cfg: ModelConfig) -> GoalNet:
     """The network that ``cfg.fusion`` selects (``cfg`` is validated first)."""
     cfg.validate()
     if cfg.fusion == "early":
-        return EarlyFusionNet(cfg)
-    if cfg.fusion == "late":
-        return LateFusionNet(cfg)
-    raise ConfigError("model.fusion", cfg.fusion, "'early' or 'late'")  # pragma: no cover
+        net: GoalNet = EarlyFusionNet(cfg)
+    elif cfg.fusion == "late":
+        net = LateFusionNet(cfg)
+    else:
+        raise ConfigError("model.fusion", cfg.fusion, "'early' or 'late'")  # pragma: no cover
+    if cfg.channels_last:
+        net = net.to(memory_format=torch.channels_last)
+    return net
 

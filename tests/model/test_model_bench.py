@@ -27,10 +27,12 @@ def test_infer_small_reports_both_fusions() -> None:
     assert row["n_geometry_goals"] >= 200
 
 
-def test_train_small_without_pipeline_reports_null_ratio() -> None:
+def test_train_small_measures_the_real_pipeline() -> None:
     (row,) = bench_train.run(small=True)
     assert row["benchmark"] == "train" and _positive(row["model_samples_per_s"])
-    assert row["pipeline_ratio"] is None and "pipeline_samples_per_s" in row["note"]
+    # the real RetinaDataModule over a freshly recorded cache; the ratio is a measured figure
+    assert _positive(row["pipeline_samples_per_s"]) and _positive(row["pipeline_ratio"])
+    assert "RetinaDataModule" in row["pipeline"]
 
 
 def test_pipeline_hook_is_bounded_by_a_slow_loader() -> None:

@@ -1,0 +1,212 @@
+"""Figures and the Markdown report of navigation runs (Table I beside the paper's).
+
+Per protocol folder: ``landing.png`` (goals in white, landing positions in green, over the
+microscope image, as the paper's figure), ``forces.png`` (scleral force against time for each
+trial, with the 115 mN safe limit), ``side.png`` (side-view tip paths over the retina, and
+the clearance against time). ``report.md`` holds Table I and the issue's targets.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from retnav.nav.config import PAPER_TABLE_I
+
+SAFE_FORCE_MN = 115.0
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    _plt().close(fig)
+    os.replace(tmp, path)
+
+
+def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results: list[Any],
+                     traces: list[Any]) -> None:
+    """Write landing.png, forces.png and side.png for one protocol run into ``out``."""
+    plt = _plt()
+    # --- landing positions over the image (tip lifted out of the way)
+    world.stage = type(world.stage)(type(app.drift)())  # no drift for the picture
+    world.reset(t=0.0)
+    c = goals.mean(axis=0)
+    tip = world.default_tip(4.0, tuple(world.retina_at_pixels(c[None])[0][0, :2] + [3.0, -3.0]))
+    world.reset(world.rcm_state(tip), t=0.0)
+    img = world.render(noise=False)
+    fig, ax = plt.subplots(figsize=(7, 5.4))
+    ax.imshow(img)
+    ax.scatter(goals[:, 0], goals[:, 1], s=30, facecolors="none", edgecolors="white",
+               linewidths=1.2, label="goal")
+    land = []
+    for r, tr in zip(results, traces, strict=True):
+        if r.status == "failed" or tr.goal_p is None or tr.landing_px is None:
+            continue
+        g_px = world.project(tr.goal_p[None])[0]
+        land.append(tr.goal_px + (tr.landing_px - g_px))  # relative to the (moved) goal
+    if land:
+        land = np.asarray(land)
+        ax.scatter(land[:, 0], land[:, 1], s=14, c="lime", label="landing")
+    half = max(60.0, 0.9 * float(np.ptp(goals, axis=0).max() if len(goals) > 1 else 60.0))
+    ax.set_xlim(c[0] - 1.6 * half, c[0] + 1.6 * half)
+    ax.set_ylim(c[1] + 1.2 * half, c[1] - 1.2 * half)
+    hits = sum(r.hit for r in results)
+    ax.set_title(f"{app.protocol.name}: {sum(r.reached for r in results)}/{len(results)} "
+                 f"reached, {hits} hits")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    _save(fig, out / "landing.png")
+
+    # --- scleral force against time
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for r, tr in zip(results, traces, strict=True):
+        if tr.t:
+            ax.plot(tr.t, tr.force_mN, lw=1, label=f"trial {r.trial}")
+    ax.axhline(SAFE_FORCE_MN, color="red", ls="--", lw=1.2, label="115 mN safe limit")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("scleral force (mN)")
+    top = max([max(tr.force_mN) for tr in traces if tr.force_mN] + [1.0])
+    ax.set_ylim(0, max(SAFE_FORCE_MN * 1.1, top * 1.1))
+    ax.set_title(f"{app.protocol.name}: scleral force per trial")
+    ax.grid(alpha=0.3)
+    if len(results) <= 12:
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    _save(fig, out / "forces.png")
+
+    # --- side views: height over the retina along the path, and clearance over time
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for r, tr in zip(results, traces, strict=True):
+        if not tr.t or tr.goal_p is None:
+            continue
+        P = np.asarray(tr.tip_p)
+        horiz = np.linalg.norm(P[:, :2] - tr.goal_p[:2], axis=1)
+        a1.plot(horiz, P[:, 2] - tr.goal_p[2], lw=1)
+        a2.plot(tr.t, tr.clearance_mm, lw=1)
+        if r.trial == 0:
+            xs = np.linspace(0, max(horiz.max(), 0.5), 80)
+            d = (P[0, :2] - tr.goal_p[:2])
+            d = d / (np.linalg.norm(d) + 1e-12)
+            xy = tr.goal_p[:2] + xs[:, None] * d
+            a1.plot(xs, world.surface_z(xy) - tr.goal_p[2], "k-", lw=2,
+                    label="retina (trial 0's path)")
+    a1.set_xlabel("horizontal distance to the goal (mm)")
+    a1.set_ylabel("height above the goal (mm)")
+    a1.set_title("side view of the tip paths")
+    a1.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    a2.axhline(0.0, color="red", lw=1, ls="--", label="contact")
+    a2.set_xlabel("time (s)")
+    a2.set_ylabel("clearance above the retina (mm)")
+    a2.set_yscale("symlog", linthresh=0.05)
+    a2.set_title("clearance")
+    a2.legend(fontsize=8)
+    a2.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, out / "side.png")
+
+
+def _f(v: Any, nd: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return f"{v:.{nd}f}" if isinstance(v, float) else str(v)
+
+
+def _paper(v: Any, nd: int = 4) -> str:
+    if v is None:
+        return "N/A"
+    if isinstance(v, tuple):
+        return " / ".join(_f(float(x), nd) if isinstance(x, float) else str(x) for x in v)
+    return _f(float(v), nd) if isinstance(v, float) else str(v)
+
+
+def targets(s: dict[str, Any]) -> list[str]:
+    """The issue's targets that apply to a summary, each 'met' or 'not met'."""
+    out = []
+    name = s["protocol"]
+
+    def check(label: str, ok: bool) -> None:
+        out.append(f"{label}: **{'met' if ok else 'not met'}**")
+
+    x, y, t = s["mean_x_error_mm"], s["mean_y_error_mm"], s["mean_time_s"]
+    if name == "intact_mpc_300um":
+        check("X and Y error <= 0.02 mm", x is not None and y is not None and max(x, y) <= 0.02)
+        check("0 hits", s["hits"] == 0)
+        check("mean time <= 5 s", t is not None and t <= 5.0)
+    if name == "intact_mpc_100um":
+        check("X and Y error <= 0.025 mm", x is not None and y is not None and max(x, y) <= 0.025)
+        check("0 hits", s["hits"] == 0)
+    if name.startswith("intact_drift"):
+        check("all goals reached", s["reached"] == s["n_goals"])
+        check("error <= 0.03 mm", x is not None and y is not None and max(x, y) <= 0.03)
+        check("0 hits", s["hits"] == 0)
+    if name == "force_mpc":
+        m, mx = s["mean_scleral_force_mN"], s["max_scleral_force_mN"]
+        check("mean scleral force <= 10 mN", m is not None and m <= 10.0)
+        check("max scleral force <= 30 mN", mx is not None and mx <= 30.0)
+    if name == "force_drift":
+        mx = s["max_scleral_force_mN"]
+        check("max scleral force <= 60 mN", mx is not None and mx <= 60.0)
+    if s.get("max_scleral_force_mN") is not None:
+        check("never above 115 mN", not s["force_above_safe_limit"])
+    return out
+
+
+def write_report(folder: Path, summaries: list[dict[str, Any]], fig_root: Path) -> Path:
+    """``report.md`` in ``folder``: Table I (ours beside the paper's), targets, figures."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["# Navigation benchmark (the paper's Table I in simulation)", ""]
+    s0 = summaries[0]
+    lines += [f"Predictor: **{s0['predictor']}**"
+              + (f" (`{s0['predictor_path']}`)" if s0.get("predictor_path") else "")
+              + f"; eye seed {s0['eye_seed']}.", "",
+              "| protocol | goals | reached | mean X error (mm) | mean Y error (mm) | "
+              "mean time (s) | hits | mean / max scleral force (mN) | paper X | paper Y | "
+              "paper time | paper hits |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in summaries:
+        p = PAPER_TABLE_I.get(s["protocol"]) or {}
+        lines.append(
+            f"| {s['protocol']} | {s['n_goals']} | {s['reached']} | {_f(s['mean_x_error_mm'])} "
+            f"| {_f(s['mean_y_error_mm'])} | {_f(s['mean_time_s'], 2)} | {s['hits']} | "
+            f"{_f(s['mean_scleral_force_mN'], 1)} / {_f(s['max_scleral_force_mN'], 1)} | "
+            f"{_paper(p.get('x'))} | {_paper(p.get('y'))} | {_paper(p.get('time'), 3)} | "
+            f"{_paper(p.get('hits'))} |")
+    lines += ["", "Errors are |tip - goal| in X and Y at the stop, in the world's truth (the "
+              "goal moves with the eye under drift); a hit is any contact with the retina "
+              "during the trial; forces are the scleral force at the incision.", ""]
+    extra = [s for s in summaries if s["failed"] or s["timeouts"] or s["safe_stops"]]
+    for s in extra:
+        lines.append(f"- {s['protocol']}: {s['failed']} failed, {s['timeouts']} timeouts, "
+                     f"{s['safe_stops']} safe stops. " + "; ".join(s["errors"][:3]))
+    lines += ["", "## Targets", ""]
+    for s in summaries:
+        t = targets(s)
+        if t:
+            lines.append(f"- **{s['protocol']}**: " + "; ".join(t))
+    lines += ["", "## Figures", ""]
+    for s in summaries:
+        sub = Path(os.path.relpath(fig_root / s["protocol"], folder)) if len(summaries) > 1 \
+            else Path(".")
+        lines += [f"### {s['protocol']}", "",
+                  f"![landing]({sub / 'landing.png'}) ", f"![forces]({sub / 'forces.png'})",
+                  f"![side]({sub / 'side.png'})", ""]
+    path = folder / "report.md"
+    tmp = folder / ".report.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path

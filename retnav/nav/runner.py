@@ -1,0 +1,582 @@
+"""The navigation runner: the paper's workflow closed-loop in the simulated world.
+
+Per trial (one goal): place the tool at the protocol's start, render a frame, predict >= 200
+goal pixels around the clicked goal and fit the local retina (``retnav.geometry``), then
+navigate with the protocol's controller (``retnav.control``), one control period (1/15 s)
+per camera frame: render, track the goal under head drift (``retnav.tracking``), predict
+the tip-to-goal vector at the tracked goal, re-plan, step the world. The world holds the
+truth: the landing error, contacts ("hits") and scleral forces are measured there, never
+from what the controller believes.
+
+Entry point ``retnav-navigate`` (see :class:`retnav.nav.config.NavigateApp`).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from retnav.dynamics import TipState
+from retnav.errors import ConfigError, GeometryError, RetnavError
+from retnav.nav.config import PAPER_TABLE_I, NavigateApp
+from retnav.sim.stage import Stage
+from retnav.sim.world import World
+
+#: The scleral force's safe limit (mN), from the paper.
+SAFE_FORCE_MN = 115.0
+TRIAL_FIELDS = (
+    "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "hit",
+    "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
+    "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
+    "geometry_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
+    "error",
+)
+
+
+@dataclass
+class TrialTrace:
+    """Time series of one trial (robot frame, mm, mN, s), for plots and recordings."""
+
+    t: list[float] = field(default_factory=list)
+    tip_p: list[np.ndarray] = field(default_factory=list)
+    force_mN: list[float] = field(default_factory=list)
+    clearance_mm: list[float] = field(default_factory=list)
+    goal_p: np.ndarray | None = None          # true goal (robot frame) at the end
+    start_p: np.ndarray | None = None
+    landing_px: np.ndarray | None = None
+    goal_px: np.ndarray | None = None
+
+
+@dataclass
+class TrialResult:
+    """One row of ``trials.csv`` (see :data:`TRIAL_FIELDS`)."""
+
+    protocol: str
+    trial: int
+    goal_u_px: float
+    goal_v_px: float
+    status: str = "failed"
+    reason: str = ""
+    reached: bool = False
+    hit: bool = False
+    x_error_mm: float = math.nan
+    y_error_mm: float = math.nan
+    xy_error_mm: float = math.nan
+    final_clearance_mm: float = math.nan
+    min_clearance_mm: float = math.nan
+    time_s: float = math.nan
+    mean_scleral_force_mN: float = math.nan
+    max_scleral_force_mN: float = math.nan
+    max_drift_mm: float = 0.0
+    geometry_s: float = 0.0
+    n_periods: int = 0
+    mean_solve_ms: float = math.nan
+    max_solve_ms: float = math.nan
+    median_period_wall_ms: float = math.nan
+    error: str = ""
+
+
+def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np.ndarray:
+    """``n`` goal pixels (n, 2) on a near-square lattice over an area [w, h] px around the
+    centre (the paper's 20 goals in a 60 x 80 px area), row by row."""
+    w, h = float(area_px[0]), float(area_px[1])
+    cols = max(1, int(math.ceil(math.sqrt(n * w / h)))) if h > 0 else n
+    rows = int(math.ceil(n / cols))
+    us = np.linspace(-w / 2, w / 2, cols) if cols > 1 else np.zeros(1)
+    vs = np.linspace(-h / 2, h / 2, rows) if rows > 1 else np.zeros(1)
+    g = np.array([(u, v) for v in vs for u in us])[:n]
+    return g + np.asarray(center_px, float)
+
+
+class Navigator:
+    """Runs trials of one protocol on one world (build once, reuse across goals).
+
+    Args:
+        app: the validated :class:`NavigateApp`.
+        network: an already loaded network predictor to share across protocols (optional).
+    """
+
+    def __init__(self, app: NavigateApp, network: Any = None) -> None:
+        self.app = app
+        self.world = World(app.world_config())
+        self.base_drift = copy.deepcopy(app.drift)
+        self.network = network
+        self.sigma2 = None
+        if app.predictor.kind == "network":
+            from retnav.geometry import Sigma2Table
+            from retnav.model.export import load_predictor
+
+            if self.network is None:
+                self.network = load_predictor(app.predictor.path, backend=app.predictor.backend)
+            table = self.network.meta.get("sigma2_table")
+            self.sigma2 = Sigma2Table.from_artifact(table) if table else None
+        self.oracle_error = self._oracle_error()
+
+    # ------------------------------------------------------------------ predictors
+    def _oracle_error(self) -> Any:
+        from retnav.model.oracle import ErrorModel
+
+        p = self.app.predictor
+        if p.error_from:
+            from retnav.model.export import read_sidecar
+
+            t = read_sidecar(p.error_from).get("val_error_table")
+            if not t or "groups" not in t:
+                raise ConfigError("predictor.error_from", p.error_from,
+                                  "an artifact whose sidecar has a val_error_table "
+                                  "(run retnav-evaluate on it)")
+            groups = [g for g in t["groups"] if g["n"]]
+            edges = [groups[0]["lo_mm"]] + [g["hi_mm"] for g in groups]
+            return ErrorModel.from_table([float(e) for e in edges],
+                                         [g["mean_mm"] for g in groups],
+                                         [g["std_mm"] for g in groups])
+        return ErrorModel.linear(p.error_std_at_0_mm, p.error_std_per_mm)
+
+    def predictor_for_trial(self, trial: int) -> Any:
+        """The trial's predictor: the network, or an oracle reading this world's truth."""
+        if self.network is not None:
+            return self.network
+        from retnav.model.oracle import OraclePredictor
+
+        w = self.world
+        return OraclePredictor(lambda uv: w.true_vectors(uv, 0.0), self.oracle_error,
+                               seed=self.app.predictor.seed * 1000 + trial, min_std_mm=1e-3)
+
+    # ------------------------------------------------------------------ controllers
+    def controller(self) -> Any:
+        from retnav.control import MPCConfig, MPCController, NoChanceMPC, OpenSkyConfig
+        from retnav.control import OpenSkyController
+
+        from retnav.control import CostWeights
+
+        pr, c = self.app.protocol, self.app.controller
+        kw = dict(weights=CostWeights(w_track=c.w_track),horizon_s=c.horizon_s, n_knots=c.n_knots, v_max_mm_s=c.v_max_mm_s,
+                  hover_offset_mm=c.hover_offset_mm, stop_distance_mm=pr.stop_distance_mm,
+                  use_loose_stop=pr.use_loose_stop,
+                  loose_stop_distance_mm=pr.loose_stop_distance_mm,
+                  loose_stop_xy_px=pr.loose_stop_xy_px, max_duration_s=pr.max_duration_s,
+                  max_rcm_violation_mm=c.max_rcm_violation_mm, max_iter_warm=c.max_iter_warm,
+                  max_plan_failures=c.max_plan_failures)
+        if pr.controller == "mpc":
+            return MPCController(MPCConfig(**kw))
+        if pr.controller == "no_cc":
+            return NoChanceMPC(MPCConfig(**kw))
+        cfg = OpenSkyConfig(**kw, approach_speed_mm_s=min(1.0, c.v_max_mm_s),
+                            use_chance_constraint=pr.controller == "open_sky")
+        return OpenSkyController(cfg)
+
+    def _uses_chance(self) -> bool:
+        return self.app.protocol.controller in ("mpc", "open_sky")
+
+    # ------------------------------------------------------------------ one trial
+    def _reset_stage(self, trial: int) -> None:
+        d = self.base_drift
+        if self.app.protocol.drift_seed_per_trial and d.kind == "random":
+            d = replace(d, seed=d.seed + trial)
+        self.world.stage = Stage(d)
+
+    def _geometry(self, predictor: Any, frame: np.ndarray, tip_p: np.ndarray,
+                  goal_px: np.ndarray, trial: int) -> Any:
+        from retnav.geometry import estimate_from_predictor
+
+        g = self.app.geometry
+        est = estimate_from_predictor(
+            predictor, frame, tip_p, goal_px,
+            prior_center=np.asarray(g.prior_center_eye_mm, float) + self.world.offset,
+            prior_radius=g.prior_radius_mm, sigma2_table=self.sigma2, n=g.n_samples,
+            pattern=g.pattern, radius_px=g.radius_px, n_boot=g.n_boot, lam=g.lam,
+            rng=np.random.default_rng(trial),
+        )
+        return est.chance_constraint(g.alpha)
+
+    def _tracker_mask(self, tip_p: np.ndarray) -> np.ndarray:
+        """Mask (H, W) uint8 without the needle and its shadow (they move; the eye does not)."""
+        import cv2
+
+        w = self.world
+        cam = w.camera
+        mask = np.full((cam.height, cam.width), 255, np.uint8)
+        axis = w.state.axis
+        pts = np.stack([tip_p - axis * s for s in (0.0, 2.0, 4.0, 8.0)])
+        uv = w.project(pts).astype(np.int32)
+        cv2.polylines(mask, [uv.reshape(-1, 1, 2)], False, 0, thickness=26)
+        shadow, ok = w.shadow_tip()
+        if ok:
+            s_uv = w.project(shadow[None])[0]
+            d = s_uv - uv[0]
+            cv2.line(mask, tuple(int(v) for v in s_uv),
+                     tuple(int(v) for v in (s_uv + 6.0 * d)), 0, thickness=30)
+            cv2.circle(mask, tuple(int(v) for v in s_uv), 20, 0, -1)
+        return mask
+
+    def run_trial(self, trial: int, goal_px: np.ndarray, recorder: Any = None
+                  ) -> tuple[TrialResult, TrialTrace]:
+        """Navigate to one goal pixel (2,) px. Never raises for a trial-level failure: the
+        result's ``status`` is ``failed`` and ``error`` says why."""
+        app, pr, w = self.app, self.app.protocol, self.world
+        res = TrialResult(pr.name, trial, float(goal_px[0]), float(goal_px[1]))
+        trace = TrialTrace(goal_px=np.asarray(goal_px, float))
+        try:
+            self._run(trial, np.asarray(goal_px, float), res, trace, recorder)
+        except RetnavError as exc:
+            res.status, res.error = "failed", f"{type(exc).__name__}: {exc}"
+            res.reason = "failed"
+        return res, trace
+
+    def _check_goal(self, goal_px: np.ndarray) -> np.ndarray:
+        w = self.world
+        cam = w.camera
+        if not (np.isfinite(goal_px).all() and 0 <= goal_px[0] < cam.width
+                and 0 <= goal_px[1] < cam.height):
+            raise GeometryError(f"goal pixel {goal_px.tolist()} is outside the "
+                                f"{cam.width}x{cam.height} view")
+        pts, ok = w.retina_at_pixels(goal_px[None])
+        if not ok[0]:
+            raise GeometryError(f"goal pixel {goal_px.tolist()} does not see the retina "
+                                "(off the retina or outside the lens's view)")
+        return pts[0]
+
+    def _run(self, trial: int, goal_px: np.ndarray, res: TrialResult, trace: TrialTrace,
+             recorder: Any) -> None:
+        from retnav.tracking.flow import GoalTracker
+
+        app, pr, w = self.app, self.app.protocol, self.world
+        self._reset_stage(trial)
+        w.reset(t=0.0)
+        goal_r = self._check_goal(goal_px)
+        goal_eye = goal_r - w.offset
+        start = w.default_tip(pr.start_clearance_mm,
+                              (goal_r[0] + pr.start_offset_mm[0], goal_r[1] + pr.start_offset_mm[1]))
+        if not np.isfinite(start).all():
+            raise GeometryError(f"no retina under the start position of goal {goal_px.tolist()}")
+        w.reset(w.rcm_state(start), t=0.0)
+        trace.start_p = start.copy()
+        predictor = self.predictor_for_trial(trial)
+        frame = w.render(noise=app.noise)
+        enc_p, enc_R = w.robot.encoders()
+
+        t0 = time.perf_counter()
+        chance = self._geometry(predictor, frame, enc_p, goal_px, trial) if self._uses_chance() \
+            else None
+        res.geometry_s = time.perf_counter() - t0
+
+        d, _ = predictor.predict(frame, goal_px[None])
+        ctrl = self.controller()
+        p_s0 = w.incision.copy()  # registered at the start, as the paper's RCM point
+        state = TipState(enc_p, enc_R, np.zeros(3), np.zeros(3))
+        ctrl.reset(state, enc_p + d[0], p_s0, chance)
+        tracker = None
+        if pr.track_drift:
+            tracker = GoalTracker(app.tracking, px_to_mm=self._px_to_mm)
+            tracker.reset(frame, goal_px)
+        g_now = goal_px.copy()
+        forces, solve_ms, walls = [], [], []
+        max_period = int(math.ceil(pr.max_duration_s * 15.0)) + 2
+        cmd = None
+        # The oracle does not look at the image: render only when something does.
+        funnel = app.controller.funnel_slope
+        align_mm = (pr.loose_stop_distance_mm if pr.use_loose_stop else pr.stop_distance_mm) + 0.05
+        need_frame = self.network is not None or tracker is not None or recorder is not None
+        for k in range(max_period):
+            tw = time.perf_counter()
+            if k > 0 and need_frame:
+                frame = w.render(noise=app.noise)
+            enc_p, enc_R = w.robot.encoders()
+            p_s = p_s0
+            if tracker is not None:
+                tracker.update(frame, self._tracker_mask(enc_p))
+                g_now = tracker.goal_px
+                disp = tracker.displacement_mm()
+                p_s = p_s0 + np.array([disp[0], disp[1], 0.0])
+            if not (0 <= g_now[0] < w.camera.width and 0 <= g_now[1] < w.camera.height):
+                raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
+            d, _ = predictor.predict(frame, g_now[None])
+            d = d[0]
+            tip_px = w.project(enc_p[None])[0]
+            xy_px = float(np.hypot(*(tip_px - g_now)))
+            st = TipState(enc_p, enc_R, w.state.v, w.state.w)
+            target = enc_p + d
+            # a funnel over the goal: the target rises with the XY error, up to just above the
+            # stop zone, so the tip enters the stop zone only once aligned (ControllerTuning)
+            raise_mm = min(align_mm, funnel * float(np.hypot(d[0], d[1])))
+            if raise_mm > 0:
+                target = target + np.array([0.0, 0.0, raise_mm])
+            cmd = ctrl.step(st, target, float(np.linalg.norm(d)), xy_px, p_s)
+            if cmd.solve_ms:
+                solve_ms.append(cmd.solve_ms)
+            if recorder is not None and k % pr.record_every == 0:
+                recorder.frame(w, frame, k, g_now, enc_p + d, cmd, goal_eye + w.offset)
+            if cmd.done:
+                walls.append((time.perf_counter() - tw) * 1e3)
+                break
+            info = w.step(cmd.u)
+            forces.append(info.force_max_mN)
+            trace.t.append(info.t)
+            trace.tip_p.append(w.state.p.copy())
+            trace.force_mN.append(info.force_max_mN)
+            trace.clearance_mm.append(info.clearance_mm)
+            walls.append((time.perf_counter() - tw) * 1e3)
+        res.n_periods = len(forces)
+        status = cmd.status if cmd is not None and cmd.done else "timeout"
+        res.status, res.reason = status, (cmd.reason if cmd is not None else "")
+        res.reached = status == "reached"
+        p = w.state.p
+        goal_now = goal_eye + w.offset
+        trace.goal_p = goal_now
+        trace.landing_px = w.project(p[None])[0]
+        res.x_error_mm = abs(float(p[0] - goal_now[0]))
+        res.y_error_mm = abs(float(p[1] - goal_now[1]))
+        res.xy_error_mm = float(np.hypot(res.x_error_mm, res.y_error_mm))
+        res.final_clearance_mm = float(w.clearance(p[None])[0])
+        res.min_clearance_mm = float(w.log.min_clearance_mm) if w.log.history else math.nan
+        res.hit = bool(w.log.hit)
+        res.time_s = float(ctrl.elapsed_s)
+        res.mean_scleral_force_mN = float(np.mean(forces)) if forces else 0.0
+        res.max_scleral_force_mN = float(w.log.max_force_mN)
+        offs = w.stage.offsets(np.asarray(trace.t)) if trace.t else np.zeros((1, 3))
+        res.max_drift_mm = float(np.max(np.abs(offs[:, :2])))
+        if solve_ms:
+            res.mean_solve_ms = float(np.mean(solve_ms))
+            res.max_solve_ms = float(np.max(solve_ms))
+        res.median_period_wall_ms = float(np.median(walls)) if walls else math.nan
+
+    def _px_to_mm(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) -> robot-frame (x, y) mm on the retina at the trial start."""
+        pts, ok = self.world.retina_at_pixels(uv)
+        if not ok.all():  # off the retina: the working plane through the goal
+            mpp = float(self.world.camera.mm_per_px_at(0.0))
+            return (uv - uv[:1]) * mpp * np.array([1.0, -1.0]) + pts[:1, :2]
+        return pts[:, :2]
+
+
+class TrialRecorder:
+    """One MCAP per trial (image, tip pose, goal, predicted goal, plan, force, clearance)."""
+
+    def __init__(self, path: str, app: NavigateApp, trial: int, goal_px: np.ndarray) -> None:
+        import retnav
+        from retnav.data.mcap_io import RecordingWriter
+
+        meta = {"retnav": {"package_version": retnav.__version__, "protocol": app.protocol.name,
+                           "trial": trial, "eye_kind": app.eye.kind, "eye_seed": app.eye.seed,
+                           "predictor": app.predictor.kind,
+                           "goal_px": json.dumps(np.asarray(goal_px).tolist())}}
+        self.writer = RecordingWriter(path, meta)
+        self.trial = trial
+        self.n = 0
+        self._t_ns = 0
+
+    def frame(self, w: World, frame: np.ndarray, k: int, goal_px: np.ndarray,
+              pred_goal: np.ndarray, cmd: Any, true_goal: np.ndarray) -> None:
+        import cv2
+
+        t_ns = int(round(w.t * 1e9))
+        if self.n == 0:
+            cam = w.camera
+            K, dist = cam.opencv_model()
+            self.writer.write_calibration(t_ns, K, dist, cam.width, cam.height)
+            self.writer.write_event(t_ns, {"traj": self.trial, "event": "start",
+                                           "goal_p": true_goal, "goal_px": goal_px})
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, 90])
+        enc_p, enc_R = w.robot.encoders()
+        hist = w.log.history[-1] if w.log.history else None
+        state = {
+            "traj": self.trial, "frame": k, "t": w.t, "tip_p": w.state.p, "tip_R": w.state.R,
+            "encoder_p": enc_p, "offset": w.offset, "tip_px": w.project(w.state.p[None])[0],
+            "force_xy_mN": hist.force_xy if hist else np.zeros(2),
+            "force_mN": hist.force_max_mN if hist else 0.0,
+            "clearance_mm": float(w.clearance(w.state.p[None])[0]),
+            "contact": bool(hist.contact) if hist else False,
+            "goal_px": goal_px, "predicted_goal_p": pred_goal, "true_goal_p": true_goal,
+            "plan": cmd.plan[:: max(1, len(cmd.plan) // 12)] if len(cmd.plan) else [],
+            "status": cmd.status,
+        }
+        self.writer.write_frame(t_ns, buf.tobytes(), "jpeg", state, w.state.R, enc_R)
+        self._t_ns = t_ns
+        self.n += 1
+
+    def close(self, result: TrialResult) -> None:
+        self.writer.write_event(self._t_ns, {"traj": self.trial, "event": "end",
+                                             "n_frames": self.n, "status": result.status})
+        self.writer.close({"n_frames": self.n, "n_trajectories": 1, "status": result.status})
+
+
+def _mean(vals: list[float]) -> float | None:
+    v = [x for x in vals if x is not None and math.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
+              sim_s: float) -> dict[str, Any]:
+    """The ``summary.json`` of one protocol run (fields in ../shared/DESIGN.md and more)."""
+    done = [r for r in results if r.status != "failed"]
+    reached = [r for r in done if r.reached]
+    periods = [r.median_period_wall_ms for r in done]
+    paper = PAPER_TABLE_I.get(app.protocol.name)
+    return {
+        "protocol": app.protocol.name,
+        "controller": app.protocol.controller,
+        "predictor": app.predictor.kind,
+        "predictor_path": app.predictor.path,
+        "eye_kind": app.eye.kind,
+        "eye_seed": app.eye.seed,
+        "drift": {"kind": app.drift.kind, "amplitude_mm": app.drift.amplitude_mm},
+        "n_goals": len(results),
+        "reached": len(reached),
+        "failed": len(results) - len(done),
+        "timeouts": sum(r.status == "timeout" for r in done),
+        "safe_stops": sum(r.status == "safe_stop" for r in done),
+        "hits": sum(r.hit for r in done),
+        "mean_x_error_mm": _mean([r.x_error_mm for r in done]),
+        "mean_y_error_mm": _mean([r.y_error_mm for r in done]),
+        "mean_xy_error_mm": _mean([r.xy_error_mm for r in done]),
+        "mean_time_s": _mean([r.time_s for r in done]),
+        "mean_scleral_force_mN": _mean([r.mean_scleral_force_mN for r in done]),
+        "max_scleral_force_mN": max((r.max_scleral_force_mN for r in done), default=None),
+        "force_above_safe_limit": any(r.max_scleral_force_mN > SAFE_FORCE_MN for r in done),
+        "mean_geometry_s": _mean([r.geometry_s for r in done]),
+        "mean_solve_ms": _mean([r.mean_solve_ms for r in done]),
+        "median_period_wall_ms": float(np.median(periods)) if periods else None,
+        "wall_s": round(wall_s, 2),
+        "simulated_s": round(sim_s, 2),
+        "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None,
+        "paper": paper,
+        "errors": [f"trial {r.trial}: {r.error}" for r in results if r.status == "failed"],
+    }
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_trials_csv(path: Path, results: list[TrialResult]) -> None:
+    """``trials.csv``: one row per goal (:data:`TRIAL_FIELDS`)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=list(TRIAL_FIELDS))
+        wr.writeheader()
+        for r in results:
+            row = asdict(r)
+            wr.writerow({k: (round(v, 6) if isinstance(v, float) else v) for k, v in row.items()})
+    os.replace(tmp, path)
+
+
+def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
+    """Run one protocol (``app.protocol``) and write its outputs under ``app.output_dir``.
+
+    Returns:
+        the summary dict (also written as ``summary.json``).
+    """
+    from retnav.nav import report
+
+    app.validate()
+    pr = app.protocol
+    out = Path(app.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    nav = Navigator(app, network)
+    w = nav.world
+    center = np.asarray(pr.goal_center_px, float) if pr.goal_center_px is not None else \
+        np.array([w.camera.width / 2.0, w.camera.height / 2.0])
+    goals = np.repeat(center[None], pr.n_goals, 0) if pr.same_goal else \
+        goal_grid(pr.n_goals, tuple(pr.goal_area_px), center)
+    results: list[TrialResult] = []
+    traces: list[TrialTrace] = []
+    it: Any = range(len(goals))
+    bar = None
+    if app.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(goals), desc=f"navigate {pr.name}", unit="goal")
+    t0 = time.perf_counter()
+    sim_s = 0.0
+    for i in it:
+        rec = None
+        if pr.record:
+            rec = TrialRecorder(str(out / "recordings" / f"trial_{i:03d}.mcap"), app, i, goals[i])
+        r, tr = nav.run_trial(i, goals[i], rec)
+        if rec is not None:
+            if r.status == "failed" and rec.n == 0:
+                rec.writer.abort()
+            else:
+                rec.close(r)
+        results.append(r)
+        traces.append(tr)
+        sim_s += r.n_periods / 15.0
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(reached=sum(x.reached for x in results),
+                            hits=sum(x.hit for x in results))
+        # nothing lost when killed: the rows so far are on disk after every trial
+        write_trials_csv(out / "trials.csv", results)
+    if bar is not None:
+        bar.close()
+    summary = summarise(app, results, time.perf_counter() - t0, sim_s)
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False,
+                                                   default=_nan_none))
+    if app.report:
+        report.protocol_figures(out, app, nav.world, goals, results, traces)
+        report.write_report(out, [summary], out)
+    return summary
+
+
+def _nan_none(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def run_all(overrides: list[str], rows: list[str], output_dir: str) -> list[dict[str, Any]]:
+    """``protocol=all``: compose and run each row (each selects its own eye and drift)."""
+    from retnav.configs import load
+    from retnav.nav import report
+
+    keep = [o for o in overrides if not o.startswith(("protocol=", "output_dir="))]
+    summaries, network = [], None
+    for name in rows:
+        app = load("navigate", [*keep, f"protocol={name}",
+                                f"output_dir={os.path.join(output_dir, name)}"])
+        app.report = True
+        if app.predictor.kind == "network" and network is None:
+            from retnav.model.export import load_predictor
+
+            network = load_predictor(app.predictor.path, backend=app.predictor.backend)
+        s = run_protocol(app, network)
+        summaries.append(s)
+        print(json.dumps({k: s[k] for k in ("protocol", "n_goals", "reached", "hits",
+                                            "mean_x_error_mm", "mean_y_error_mm")}), flush=True)
+    report.write_report(Path(output_dir), summaries, Path(output_dir))
+    return summaries
+
+
+def main() -> Any:
+    """Console entry point ``retnav-navigate`` (Hydra overrides)."""
+    import sys
+
+    from retnav.configs import entry_point
+
+    @entry_point("navigate")
+    def _run(app: NavigateApp) -> None:
+        if app.protocol.name == "all":
+            from retnav.nav.config import ALL_PROTOCOLS
+
+            rows = list(app.protocol.rows) or list(ALL_PROTOCOLS)
+            overrides = [a for a in sys.argv[1:] if "=" in a and not a.startswith("-")]
+            run_all(overrides, rows, app.output_dir)
+            print(f"[navigate] report: {os.path.join(app.output_dir, 'report.md')}")
+            return
+        s = run_protocol(app)
+        print(f"[navigate] report: {os.path.join(app.output_dir, 'report.md')}", file=sys.stderr)
+        print(json.dumps(s, default=_nan_none))
+
+    return _run()
