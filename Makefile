@@ -12,7 +12,7 @@ else
 CONSTRAINTS :=
 endif
 
-.PHONY: demo test test-all lint bench clean install
+.PHONY: demo test test-all lint bench clean install cpu-recipe table1
 
 install: $(STAMP)
 
@@ -37,6 +37,17 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all
+
+# The CPU recipe (README): record 8 open-sky eyes x 120 trajectories, train, export, evaluate.
+cpu-recipe: $(STAMP)
+	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=8 \
+		collect.trajectories_per_eye=120 output_dir=data/cpu_small stage=all
+	$(VENV)/bin/retnav-train +experiment=cpu_small
+
+# The paper's Table I and force studies in simulation (oracle by default; ARTIFACT=... for a net).
+table1: $(STAMP)
+	$(VENV)/bin/retnav-navigate protocol=all output_dir=data/navigate/all \
+		$(if $(ARTIFACT),predictor=network predictor.path=$(ARTIFACT),predictor=oracle)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -21,7 +21,7 @@ model:
   schedule: onecycle
   warmup_frac: 0.1
 trainer:
-  max_epochs: 4
+  max_epochs: 3
   precision: bf16-mixed    # AMX/AVX-512 bf16 on this CPU: ~3x fp32 with channels_last
   log_every_n_steps: 25
 max_time_min: 40

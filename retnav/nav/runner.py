@@ -153,13 +153,18 @@ class Navigator:
 
     # ------------------------------------------------------------------ controllers
     def controller(self) -> Any:
-        from retnav.control import MPCConfig, MPCController, NoChanceMPC, OpenSkyConfig
-        from retnav.control import OpenSkyController
-
-        from retnav.control import CostWeights
+        from retnav.control import (
+            CostWeights,
+            MPCConfig,
+            MPCController,
+            NoChanceMPC,
+            OpenSkyConfig,
+            OpenSkyController,
+        )
 
         pr, c = self.app.protocol, self.app.controller
-        kw = dict(weights=CostWeights(w_track=c.w_track),horizon_s=c.horizon_s, n_knots=c.n_knots, v_max_mm_s=c.v_max_mm_s,
+        kw = dict(weights=CostWeights(w_track=c.w_track), horizon_s=c.horizon_s,
+                  n_knots=c.n_knots, v_max_mm_s=c.v_max_mm_s,
                   hover_offset_mm=c.hover_offset_mm, stop_distance_mm=pr.stop_distance_mm,
                   use_loose_stop=pr.use_loose_stop,
                   loose_stop_distance_mm=pr.loose_stop_distance_mm,
@@ -222,7 +227,7 @@ class Navigator:
                   ) -> tuple[TrialResult, TrialTrace]:
         """Navigate to one goal pixel (2,) px. Never raises for a trial-level failure: the
         result's ``status`` is ``failed`` and ``error`` says why."""
-        app, pr, w = self.app, self.app.protocol, self.world
+        pr = self.app.protocol
         res = TrialResult(pr.name, trial, float(goal_px[0]), float(goal_px[1]))
         trace = TrialTrace(goal_px=np.asarray(goal_px, float))
         try:
@@ -254,8 +259,8 @@ class Navigator:
         w.reset(t=0.0)
         goal_r = self._check_goal(goal_px)
         goal_eye = goal_r - w.offset
-        start = w.default_tip(pr.start_clearance_mm,
-                              (goal_r[0] + pr.start_offset_mm[0], goal_r[1] + pr.start_offset_mm[1]))
+        off = pr.start_offset_mm
+        start = w.default_tip(pr.start_clearance_mm, (goal_r[0] + off[0], goal_r[1] + off[1]))
         if not np.isfinite(start).all():
             raise GeometryError(f"no retina under the start position of goal {goal_px.tolist()}")
         w.reset(w.rcm_state(start), t=0.0)

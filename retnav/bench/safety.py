@@ -1,0 +1,33 @@
+"""`retnav-bench safety`: contacts and scleral forces of the paper's force studies (oracle).
+
+Runs ``force_mpc`` (MPC to several goals) and ``force_drift`` (one goal under +-0.5 mm head
+drift, tracked) with the oracle and prints hits and mean / max scleral force (mN) beside the
+paper's (mean 11.97 mN and < 30 mN in MPC; < 60 mN under drift) and the 115 mN safe limit.
+"""
+
+from __future__ import annotations
+
+import tempfile
+
+PAPER = {"force_mpc": {"mean_mN": 11.97, "max_below_mN": 30.0},
+         "force_drift": {"mean_mN": 21.75, "max_below_mN": 60.0}}
+
+
+def run(small: bool = False) -> list[dict]:
+    """One JSON row per study. ``small``: 1 goal each."""
+    from retnav.configs import load
+    from retnav.nav.runner import run_protocol
+
+    rows = []
+    for name in ("force_mpc", "force_drift"):
+        with tempfile.TemporaryDirectory(prefix="retnav-bench-safety-") as tmp:
+            over = [f"protocol={name}", "progress=false", "report=false", f"output_dir={tmp}"]
+            if small:
+                over += ["protocol.n_goals=1", "protocol.max_duration_s=3.0"]
+            s = run_protocol(load("navigate", over))
+        rows.append({"benchmark": "safety", "protocol": name, "n_goals": s["n_goals"],
+                     "hits": s["hits"], "reached": s["reached"],
+                     "mean_scleral_force_mN": s["mean_scleral_force_mN"],
+                     "max_scleral_force_mN": s["max_scleral_force_mN"],
+                     "safe_limit_mN": 115.0, "paper": PAPER[name]})
+    return rows
