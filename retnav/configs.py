@@ -163,10 +163,14 @@ def load(config_name: str, overrides: list[str] | None = None) -> Any:
     For tests and notebooks: the same composition as the entry point gets.
     """
     from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
     register()
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra main: same search path
         cfg = compose(config_name=config_name, overrides=overrides or [])
+    else:
+        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+            cfg = compose(config_name=config_name, overrides=overrides or [])
     return to_object(cfg)
 
 

@@ -85,3 +85,21 @@ def test_bad_protocol_values_are_refused(tmp_path) -> None:
         _app(tmp_path, "intact_mpc_300um", 0)
     with pytest.raises(ConfigError, match="predictor.path"):
         load("navigate", ["predictor=network"])
+
+
+def test_protocol_all_runs_rows_through_the_cli(tmp_path) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / "retnav-navigate"
+    out = tmp_path / "all"
+    r = subprocess.run([str(exe), "protocol=all", "protocol.rows=[intact_mpc_300um,open_sky_cc]",
+                        "protocol.n_goals=1", f"output_dir={out}", "progress=false"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for row in ("intact_mpc_300um", "open_sky_cc"):
+        assert json.loads((out / row / "summary.json").read_text())["n_goals"] == 1
+    report = (out / "report.md").read_text()
+    assert "intact_mpc_300um" in report and "open_sky_cc" in report
+    assert "intact_mpc_300um/landing.png" in report
