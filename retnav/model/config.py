@@ -56,6 +56,25 @@ def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
     return value
 
 
+def _from_any(cls: Any, cfg: Any, group: str) -> Any:
+    """``cls`` from an instance, None (defaults), a dict or a DictConfig; validated."""
+    if isinstance(cfg, cls):
+        return cfg.validate()
+    if cfg is None:
+        return cls().validate()
+    from omegaconf import DictConfig, OmegaConf
+
+    if isinstance(cfg, DictConfig):
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    if not isinstance(cfg, dict):
+        raise ConfigError(group, cfg, f"a {cls.__name__}, a dict or a DictConfig")
+    known = set(cls.__dataclass_fields__)
+    unknown = sorted(set(cfg) - known)
+    if unknown:
+        raise ConfigError(group, unknown, f"fields among {sorted(known)}")
+    return cls(**{k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()}).validate()
+
+
 @dataclass
 class ModelConfig:
     """The goal-conditioned ResNet-18 and its optimisation (Hydra group ``model``).
@@ -164,26 +183,7 @@ class ModelConfig:
     @classmethod
     def from_any(cls, cfg: Any) -> ModelConfig:
         """Build from a ModelConfig, a dict or an OmegaConf node, and validate."""
-        if isinstance(cfg, ModelConfig):
-            return cfg.validate()
-        if cfg is None:
-            return cls().validate()
-        try:
-            from omegaconf import DictConfig, OmegaConf
-
-            if isinstance(cfg, DictConfig):
-                cfg = OmegaConf.to_container(cfg, resolve=True)
-        except ImportError:  # pragma: no cover - omegaconf ships with hydra
-            pass
-        if not isinstance(cfg, dict):
-            raise ConfigError("model", cfg, "a ModelConfig, a dict or a DictConfig")
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise ConfigError("model", unknown, f"fields among {sorted(known)}")
-        return cls(**{k: (list(v) if isinstance(v, tuple) else v)
-                      for k, v in cfg.items()}).validate()
-
+        return _from_any(cls, cfg, "model")
 
 @dataclass
 class TrainerConfig:
@@ -311,25 +311,7 @@ class TrainerConfig:
     @classmethod
     def from_any(cls, cfg: Any) -> TrainerConfig:
         """Build from a TrainerConfig, a dict or an OmegaConf node, and validate."""
-        if isinstance(cfg, TrainerConfig):
-            return cfg.validate()
-        if cfg is None:
-            return cls().validate()
-        try:
-            from omegaconf import DictConfig, OmegaConf
-
-            if isinstance(cfg, DictConfig):
-                cfg = OmegaConf.to_container(cfg, resolve=True)
-        except ImportError:  # pragma: no cover
-            pass
-        if not isinstance(cfg, dict):
-            raise ConfigError("trainer", cfg, "a TrainerConfig, a dict or a DictConfig")
-        unknown = sorted(set(cfg) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ConfigError("trainer", unknown,
-                              f"fields among {sorted(cls.__dataclass_fields__)}")
-        return cls(**cfg).validate()
-
+        return _from_any(cls, cfg, "trainer")
 
 def register_configs(cs: Any) -> None:
     """Store the schemas in a Hydra ``ConfigStore``.

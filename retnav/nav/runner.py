@@ -89,7 +89,7 @@ def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np
     """``n`` goal pixels (n, 2) on a near-square lattice over an area [w, h] px around the
     centre (the paper's 20 goals in a 60 x 80 px area), row by row."""
     w, h = float(area_px[0]), float(area_px[1])
-    cols = max(1, int(math.ceil(math.sqrt(n * w / h)))) if h > 0 else n
+    cols = min(n, max(1, int(round(math.sqrt(n * w / h))))) if h > 0 else n
     rows = int(math.ceil(n / cols))
     us = np.linspace(-w / 2, w / 2, cols) if cols > 1 else np.zeros(1)
     vs = np.linspace(-h / 2, h / 2, rows) if rows > 1 else np.zeros(1)
@@ -288,7 +288,8 @@ class Navigator:
         max_period = int(math.ceil(pr.max_duration_s * 15.0)) + 2
         cmd = None
         # The oracle does not look at the image: render only when something does.
-        funnel = app.controller.funnel_slope
+        # the funnel shapes MPC's approach; the open-sky scheme plans once, to the goal itself
+        funnel = app.controller.funnel_slope if pr.controller in ("mpc", "no_cc") else 0.0
         align_mm = (pr.loose_stop_distance_mm if pr.use_loose_stop else pr.stop_distance_mm) + 0.05
         need_frame = self.network is not None or tracker is not None or recorder is not None
         for k in range(max_period):
