@@ -37,6 +37,8 @@ controller:
   max_rcm_violation_mm: 0.02   # plan RCM residual that triggers a safe stop
   max_iter_warm: 1
   funnel_slope: 30.0           # goal raised by slope x XY error (capped): align, then stop
+  funnel_height_mm: 0.6       # ... rising at most this much (stop zone + braking distance)
+  funnel_tolerance_px: 0.5     # ... flat within this XY error, so the tip then descends
   max_plan_failures: 8         # failed plans in a row (each holds still) before a safe stop
 hydra:
   output_subdir: null

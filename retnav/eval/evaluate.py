@@ -209,7 +209,7 @@ def write_report(path: Path, tables: dict[str, dict[str, Any]], kind: str,
         lines.append("")
     lines += [f"![error by distance]({png})", "", "## By distance group (mean |error|, mm)", ""]
     for name, t in tables.items():
-        lines += [f"### {name}", "", "| |d| (mm) | n | X | Y | Z | sigma² X | sigma² Y | "
+        lines += [f"### {name}", "", "| distance (mm) | n | X | Y | Z | sigma² X | sigma² Y | "
                   "sigma² Z |", "|---|---|---|---|---|---|---|---|"]
         for g in t["groups"]:
             m = g["mean_abs_mm"] or [None] * 3

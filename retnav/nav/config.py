@@ -231,10 +231,13 @@ class ControllerTuning:
             2 mN of scleral force at 100 mN/mm.
         max_iter_warm: DDP iterations of each warm-started MPC solve.
         funnel_slope: the goal handed to the MPC is raised by this times the predicted XY
-            distance (mm/mm), at most to just above the stop zone (the stop distance +
-            0.05 mm): a funnel over the goal, so the tip aligns over it before it may stop,
+            distance (mm/mm), at most by ``funnel_height_mm``: a funnel over the goal, so the tip aligns over it before it may stop,
             instead of stopping on the diagonal as soon as the stop condition holds.
             0 = the plain predicted goal.
+        funnel_height_mm: the funnel's rim above the goal (mm): above the 0.3 mm stop zone
+            plus the braking distance at full speed (v^2 / 2a = 0.45 mm at 3 mm/s, 10 mm/s^2).
+        funnel_tolerance_px: XY error (px) inside which the funnel is flat, so the tip
+            descends to the goal once aligned to within it.
         w_track: running pull toward the goal (per mm^2 per s): with a receding 5 s horizon
             a terminal cost alone keeps planning to arrive at the horizon's end, so the
             approach slows as it nears; a running pull makes it arrive early.
@@ -251,6 +254,8 @@ class ControllerTuning:
     max_iter_warm: int = 1
     max_plan_failures: int = 8
     funnel_slope: float = 30.0
+    funnel_tolerance_px: float = 0.5
+    funnel_height_mm: float = 0.6
     w_track: float = 10.0
 
     def validate(self, prefix: str = "controller.") -> None:
@@ -266,6 +271,8 @@ class ControllerTuning:
                               "an integer in [1, 50]")
         _num(f"{prefix}funnel_slope", self.funnel_slope, 0.0, 1000.0)
         _num(f"{prefix}w_track", self.w_track, 0.0, 1e6)
+        _num(f"{prefix}funnel_height_mm", self.funnel_height_mm, 0.0, 5.0, " mm")
+        _num(f"{prefix}funnel_tolerance_px", self.funnel_tolerance_px, 0.0, 50.0, " px")
         if not isinstance(self.max_plan_failures, int) or self.max_plan_failures < 1:
             raise ConfigError(f"{prefix}max_plan_failures", self.max_plan_failures,
                               "an integer >= 1")

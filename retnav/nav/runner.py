@@ -290,7 +290,8 @@ class Navigator:
         # The oracle does not look at the image: render only when something does.
         # the funnel shapes MPC's approach; the open-sky scheme plans once, to the goal itself
         funnel = app.controller.funnel_slope if pr.controller in ("mpc", "no_cc") else 0.0
-        align_mm = (pr.loose_stop_distance_mm if pr.use_loose_stop else pr.stop_distance_mm) + 0.05
+        tol_mm = app.controller.funnel_tolerance_px * float(w.camera.mm_per_px_at(0.0))
+        align_mm = app.controller.funnel_height_mm
         need_frame = self.network is not None or tracker is not None or recorder is not None
         for k in range(max_period):
             tw = time.perf_counter()
@@ -313,7 +314,7 @@ class Navigator:
             target = enc_p + d
             # a funnel over the goal: the target rises with the XY error, up to just above the
             # stop zone, so the tip enters the stop zone only once aligned (ControllerTuning)
-            raise_mm = min(align_mm, funnel * float(np.hypot(d[0], d[1])))
+            raise_mm = min(align_mm, funnel * max(0.0, float(np.hypot(d[0], d[1])) - tol_mm))
             if raise_mm > 0:
                 target = target + np.array([0.0, 0.0, raise_mm])
             cmd = ctrl.step(st, target, float(np.linalg.norm(d)), xy_px, p_s)
