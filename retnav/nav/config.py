@@ -231,8 +231,9 @@ class ControllerTuning:
             2 mN of scleral force at 100 mN/mm.
         max_iter_warm: DDP iterations of each warm-started MPC solve.
         funnel_slope: the goal handed to the MPC is raised by this times the predicted XY
-            distance (mm/mm), at most by ``funnel_height_mm``: a funnel over the goal, so the tip aligns over it before it may stop,
-            instead of stopping on the diagonal as soon as the stop condition holds.
+            distance (mm/mm), at most by ``funnel_height_mm``: a funnel over the goal, so
+            the tip aligns over it before it may stop, instead of stopping on the diagonal
+            as soon as the stop condition holds.
             0 = the plain predicted goal.
         funnel_height_mm: the funnel's rim above the goal (mm): above the 0.3 mm stop zone
             plus the braking distance at full speed (v^2 / 2a = 0.45 mm at 3 mm/s, 10 mm/s^2).
