@@ -143,8 +143,15 @@ def _ort_session(path_or_bytes: str | bytes) -> Any:
 
 
 def _max_abs(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> dict[str, float]:
-    return {k: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
-            for k, x, y in zip(OUTPUT_NAMES, a, b, strict=True)}
+    """Parity per output: the max abs difference for d_mm and std_mm (mm), and for the
+    logits relative to their scale, max|a - b| / max(1, max|b|): a trained net's logits reach
+    tens, where float32 kernels of different libraries differ by ~1e-6 relative."""
+    out = {}
+    for k, x, y in zip(OUTPUT_NAMES, a, b, strict=True):
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        diff = float(np.max(np.abs(x - y)))
+        out[k] = diff / max(1.0, float(np.max(np.abs(y)))) if k.startswith("logits") else diff
+    return out
 
 
 def export_model(

@@ -124,7 +124,6 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
     from retnav.data.dataset import RetinaDataModule
-    from retnav.model.export import export_checkpoint
     from retnav.model.module import RetNavModule
 
     app.validate()
@@ -185,32 +184,44 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         "cache_manifest_digest": dm.cache.manifest.get("digest"),
     }
     if app.export:
-        if not best or not os.path.isfile(best):
-            raise DataError(f"{ckpt_dir}: no checkpoint was written; nothing to export")
-        training = {
-            "data": asdict(app.data),
-            "seed": app.seed,
-            "checkpoint": best,
-            "cache_eye_kinds": sorted({s.get("eye_kind", "?")
-                                       for s in dm.cache.manifest.get("sources", [])}),
-            "metrics": summary["metrics"],
-        }
-        art = export_checkpoint(best, out / "artifact",
-                                cache_manifest_hash=dm.cache.manifest.get("digest"),
-                                formats=tuple(app.export_formats), training=training)
-        summary["artifact"] = str(art)
-        print(f"[train] exported {art}", flush=True)
-        if app.evaluate:
-            from retnav.eval.evaluate import EvaluateApp, run_evaluate
-
-            ev = run_evaluate(EvaluateApp(artifact=str(art), output_dir=str(out / "eval"),
-                                          max_samples=app.eval_max_samples))
-            summary["evaluation"] = {k: ev[k] for k in ("report", "mean_abs_mm")
-                                     if k in ev}
+        summary.update(export_and_evaluate(app, best, dm.cache.manifest, summary["metrics"]))
     tmp = out / ".train_summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
     os.replace(tmp, out / "train_summary.json")
     return summary
+
+
+def export_and_evaluate(app: TrainApp, best: str, manifest: dict[str, Any],
+                        metrics: dict[str, float]) -> dict[str, Any]:
+    """Export checkpoint ``best`` to ``output_dir/artifact`` and, with ``app.evaluate``,
+    evaluate it into ``output_dir/eval``; returns the summary entries (artifact, evaluation).
+
+    Also the way to redo these two steps of a finished run without training again.
+    """
+    from retnav.model.export import export_checkpoint
+
+    out = Path(app.output_dir).resolve()
+    if not best or not os.path.isfile(best):
+        raise DataError(f"{out / 'checkpoints'}: no checkpoint was written; nothing to export")
+    training = {
+        "data": asdict(app.data),
+        "seed": app.seed,
+        "checkpoint": best,
+        "cache_eye_kinds": sorted({s.get("eye_kind", "?") for s in manifest.get("sources", [])}),
+        "metrics": metrics,
+    }
+    art = export_checkpoint(best, out / "artifact", cache_manifest_hash=manifest.get("digest"),
+                            formats=tuple(app.export_formats), training=training)
+    res: dict[str, Any] = {"artifact": str(art)}
+    print(f"[train] exported {art}", flush=True)
+    if app.evaluate:
+        from retnav.eval.evaluate import EvaluateApp, run_evaluate
+
+        ev = run_evaluate(EvaluateApp(artifact=str(art), output_dir=str(out / "eval"),
+                                      max_samples=app.eval_max_samples))
+        res["evaluation"] = {k: ev[k] for k in ("report", "mean_abs_mm", "mean_abs_last_mm")
+                             if k in ev}
+    return res
 
 
 def main() -> Any:
