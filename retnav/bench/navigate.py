@@ -7,8 +7,9 @@
   untrained one is exported for the measurement when no artifact is given.
 * ``realtime_factor_oracle``: simulated seconds per wall second of the same loop with the
   oracle (which needs no image, so nothing is rendered); goal >= 20.
-* ``geometry_step_s_network``: the geometry step (>= 200 predictions, fit, bootstrap) once
-  per goal with the network.
+The network loop runs ``intact_no_cc`` (the untrained network's constant predictions would
+make the geometry fit degenerate; the chance constraint adds ~0.25 ms to a solve); the
+geometry step's network batch is ``retnav-bench infer``'s ``geometry_batch_s``.
 Medians over periods; nothing is asserted.
 """
 
@@ -71,10 +72,10 @@ def run(small: bool = False, artifact: str | None = None) -> list[dict]:
         else:
             row["network"] = path
         net = load_predictor(path)
-        app = load("navigate", [*base, "predictor=network", f"predictor.path={path}"])
-        n_walls, geo = _periods(app, net, n_goals)
+        nbase = [b for b in base if not b.startswith("protocol=")] + ["protocol=intact_no_cc"]
+        app = load("navigate", [*nbase, "predictor=network", f"predictor.path={path}"])
+        n_walls, _ = _periods(app, net, n_goals)
     row["control_period_wall_ms"] = round(float(np.median(n_walls)), 2)
     row["goal_control_period_wall_ms"] = round(period_ms, 1)
-    row["geometry_step_s_network"] = round(float(np.median(geo)), 3)
     row["input_size"] = int(net.input_size)
     return [row]

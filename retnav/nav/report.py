@@ -120,6 +120,17 @@ def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results
     _save(fig, out / "side.png")
 
 
+def rebuild_report(folder: Path) -> Path:
+    """Rewrite ``folder/report.md`` from the ``summary.json`` of its protocol subfolders."""
+    import json
+
+    from retnav.nav.config import ALL_PROTOCOLS
+
+    subs = [folder / n / "summary.json" for n in ALL_PROTOCOLS]
+    summaries = [json.loads(p.read_text()) for p in subs if p.is_file()]
+    return write_report(folder, summaries, folder)
+
+
 def _f(v: Any, nd: int = 4) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "—"
@@ -198,6 +209,11 @@ def write_report(folder: Path, summaries: list[dict[str, Any]], fig_root: Path) 
         t = targets(s)
         if t:
             lines.append(f"- **{s['protocol']}**: " + "; ".join(t))
+    by = {s["protocol"]: s for s in summaries}
+    if "open_sky_no_cc" in by and "open_sky_cc" in by:
+        a, b = by["open_sky_no_cc"]["hits"], by["open_sky_cc"]["hits"]
+        lines.append(f"- **open sky**: the chance constraint reduces hits ({a} → {b}): "
+                     f"**{'met' if b < a else 'not met'}**")
     lines += ["", "## Figures", ""]
     for s in summaries:
         sub = Path(os.path.relpath(fig_root / s["protocol"], folder)) if len(summaries) > 1 \
