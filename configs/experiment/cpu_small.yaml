@@ -20,9 +20,10 @@ model:
   lr: 0.002
   schedule: onecycle
   warmup_frac: 0.1
+  label_sigma_bins: 3.0    # Gaussian soft targets (0.06 mm): ordinal structure, much faster to learn
 trainer:
   max_epochs: 3
   precision: bf16-mixed    # AMX/AVX-512 bf16 on this CPU: ~3x fp32 with channels_last
   log_every_n_steps: 25
-max_time_min: 40
+max_time_min: 38
 eval_max_samples: 2000
