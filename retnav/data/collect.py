@@ -282,7 +282,10 @@ def collect(
             results.append(record_shard(*job, progress=q))
         frames = q.frames
     else:
-        ctx = mp.get_context("fork")
+        # forkserver, not fork: a fork after OpenCV or BLAS started their threads (e.g. after
+        # rendering in the same process) can deadlock the child.
+        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        ctx = mp.get_context(method)
         with mp.Manager() as manager:
             queue = manager.Queue()
             with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
