@@ -33,7 +33,6 @@ controller:
   v_max_mm_s: 3.0
   w_track: 10.0                # running pull to the goal: arrive early in the 5 s horizon
   hover_offset_mm: 0.05
-  refit_every_s: 0.0
   max_rcm_violation_mm: 0.02   # plan RCM residual that triggers a safe stop
   max_iter_warm: 1
   funnel_slope: 30.0           # goal raised by slope x XY error (capped): align, then stop

@@ -24,4 +24,4 @@ schedule: cosine           # cosine | onecycle | constant
 warmup_frac: 0.02
 min_lr_frac: 0.01
 last_mm: 2.0               # val/mae_last2mm_* over rows with |d| < 2 mm
-channels_last: true        # NHWC convolutions: same numbers, ~1.6x faster training on CPU
+channels_last: true        # NHWC convolutions: same numbers; with bf16 ~3x fp32 NCHW on CPU

@@ -23,7 +23,6 @@ import numpy as np
 
 
 def _periods(app: Any, network: Any, n_goals: int) -> tuple[list[float], list[float]]:
-    from retnav.nav.config import NavigateApp  # noqa: F401  (validated app)
     from retnav.nav.runner import Navigator, goal_grid
 
     nav = Navigator(app, network)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, DataError
 from retnav.eval.metrics import (
     AXES,
@@ -111,12 +111,10 @@ def predict_indices(predictor: Any, cache: Any, idx: np.ndarray, progress: bool 
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_target(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
-    os.replace(tmp, path)
 
 
 def box_plot(per_split: dict[str, tuple[np.ndarray, np.ndarray]], edges: np.ndarray,
@@ -164,10 +162,9 @@ def box_plot(per_split: dict[str, tuple[np.ndarray, np.ndarray]], edges: np.ndar
     fig.legend(handles, names, loc="upper right")
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _fmt(v: Any) -> str:
@@ -218,9 +215,7 @@ def write_report(path: Path, tables: dict[str, dict[str, Any]], kind: str,
                          + " | " + " | ".join("—" if v is None else f"{v:.2e}" for v in s2)
                          + " |")
         lines.append("")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
@@ -312,9 +307,7 @@ def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
         "n": {n: t["n"] for n, t in tables.items()},
         "wall_s": round(wall, 1),
     }
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, out / "summary.json")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     print(f"[evaluate] report: {out / 'report.md'}", flush=True)
     return summary
 

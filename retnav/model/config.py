@@ -102,8 +102,9 @@ class ModelConfig:
         warmup_frac: fraction of the optimiser steps spent warming up (cosine and one-cycle).
         min_lr_frac: final learning rate as a fraction of ``lr`` (cosine).
         last_mm: validation metrics ``val/mae_last{last_mm}mm_*`` use rows with |d| < last_mm.
-        channels_last: run the convolutions in NHWC memory layout (same numbers; on this
-            2-core CPU about 1.6x the training throughput of NCHW).
+        channels_last: run the convolutions in NHWC memory layout (same numbers). Together
+            with bf16 mixed precision it trained about 3x faster than fp32 NCHW on this
+            2-core CPU (a noisy A/B under load); alone, in fp32, no clear gain was measured.
     """
 
     arch: str = "resnet18"

@@ -22,6 +22,7 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
+from retnav.atomic import atomic_write_text
 from retnav.data.config import DataConfig
 from retnav.errors import ConfigError, DataError
 from retnav.model.config import ModelConfig, TrainerConfig
@@ -185,9 +186,7 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     }
     if app.export:
         summary.update(export_and_evaluate(app, best, dm.cache.manifest, summary["metrics"]))
-    tmp = out / ".train_summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, out / "train_summary.json")
+    atomic_write_text(out / "train_summary.json", json.dumps(summary, indent=1))
     return summary
 
 

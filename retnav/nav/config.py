@@ -16,6 +16,8 @@ from retnav.configs import WorldApp
 from retnav.errors import ConfigError
 from retnav.tracking.flow import FlowConfig
 
+#: The scleral force's safe limit (mN), from the paper (Urias et al.'s in vivo figures).
+SAFE_FORCE_MN = 115.0
 PREDICTOR_KINDS = ("oracle", "network")
 CONTROLLERS = ("mpc", "no_cc", "open_sky", "open_sky_no_cc")
 #: The paper's Table I (mean X error mm, mean Y error mm, mean time s or None, hits of 20).
@@ -223,8 +225,6 @@ class ControllerTuning:
         n_knots: knots of the horizon.
         v_max_mm_s: tip speed limit (mm/s).
         hover_offset_mm: the plan targets this far above the predicted goal (mm).
-        refit_every_s: re-run the geometry step this often during the approach (0 = once,
-            as in the paper).
         max_rcm_violation_mm: a plan whose RCM residual exceeds this is a safe stop (mm).
             The encoders' orientation noise (0.2 mrad at ~15 mm from the incision) alone puts
             several um on the measured residual, so the bound sits above that: 20 um is
@@ -250,7 +250,6 @@ class ControllerTuning:
     n_knots: int = 50
     v_max_mm_s: float = 3.0
     hover_offset_mm: float = 0.05
-    refit_every_s: float = 0.0
     max_rcm_violation_mm: float = 0.02
     max_iter_warm: int = 1
     max_plan_failures: int = 8
@@ -265,7 +264,6 @@ class ControllerTuning:
             raise ConfigError(f"{prefix}n_knots", self.n_knots, "an integer in [5, 400]")
         _num(f"{prefix}v_max_mm_s", self.v_max_mm_s, 0.05, 20.0, " mm/s")
         _num(f"{prefix}hover_offset_mm", self.hover_offset_mm, 0.0, 1.0, " mm")
-        _num(f"{prefix}refit_every_s", self.refit_every_s, 0.0, 60.0, " s")
         _num(f"{prefix}max_rcm_violation_mm", self.max_rcm_violation_mm, 1e-4, 1.0, " mm")
         if not isinstance(self.max_iter_warm, int) or not 1 <= self.max_iter_warm <= 50:
             raise ConfigError(f"{prefix}max_iter_warm", self.max_iter_warm,

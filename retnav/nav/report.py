@@ -15,9 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from retnav.nav.config import PAPER_TABLE_I
-
-SAFE_FORCE_MN = 115.0
+from retnav.atomic import atomic_target, atomic_write_text
+from retnav.nav.config import PAPER_TABLE_I, SAFE_FORCE_MN
 
 
 def _plt() -> Any:
@@ -30,10 +29,9 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     _plt().close(fig)
-    os.replace(tmp, path)
 
 
 def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results: list[Any],
@@ -222,7 +220,5 @@ def write_report(folder: Path, summaries: list[dict[str, Any]], fig_root: Path) 
                   f"![landing]({sub / 'landing.png'}) ", f"![forces]({sub / 'forces.png'})",
                   f"![side]({sub / 'side.png'})", ""]
     path = folder / "report.md"
-    tmp = folder / ".report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path

@@ -25,14 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from retnav.atomic import atomic_target, atomic_write_text
 from retnav.dynamics import TipState
 from retnav.errors import ConfigError, GeometryError, RetnavError
-from retnav.nav.config import PAPER_TABLE_I, NavigateApp
+from retnav.nav.config import PAPER_TABLE_I, SAFE_FORCE_MN, NavigateApp
 from retnav.sim.stage import Stage
 from retnav.sim.world import World
 
-#: The scleral force's safe limit (mN), from the paper.
-SAFE_FORCE_MN = 115.0
 TRIAL_FIELDS = (
     "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
@@ -461,22 +460,14 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
     }
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_trials_csv(path: Path, results: list[TrialResult]) -> None:
     """``trials.csv``: one row per goal (:data:`TRIAL_FIELDS`)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_target(path) as tmp, open(tmp, "w", newline="") as fh:
         wr = csv.DictWriter(fh, fieldnames=list(TRIAL_FIELDS))
         wr.writeheader()
         for r in results:
             row = asdict(r)
             wr.writerow({k: (round(v, 6) if isinstance(v, float) else v) for k, v in row.items()})
-    os.replace(tmp, path)
 
 
 def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
@@ -499,7 +490,6 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
         goal_grid(pr.n_goals, tuple(pr.goal_area_px), center)
     results: list[TrialResult] = []
     traces: list[TrialTrace] = []
-    it: Any = range(len(goals))
     bar = None
     if app.progress:
         from tqdm import tqdm
@@ -507,7 +497,7 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
         bar = tqdm(total=len(goals), desc=f"navigate {pr.name}", unit="goal")
     t0 = time.perf_counter()
     sim_s = 0.0
-    for i in it:
+    for i in range(len(goals)):
         rec = None
         if pr.record:
             rec = TrialRecorder(str(out / "recordings" / f"trial_{i:03d}.mcap"), app, i, goals[i])
@@ -529,7 +519,7 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
     if bar is not None:
         bar.close()
     summary = summarise(app, results, time.perf_counter() - t0, sim_s)
-    _write_atomic(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False,
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False,
                                                    default=_nan_none))
     if app.report:
         report.protocol_figures(out, app, nav.world, goals, results, traces)
