@@ -1,0 +1,127 @@
+"""One set of value checkers for every config schema.
+
+Each raises :class:`retnav.errors.ConfigError` naming the dotted field, quoting the value and
+saying what would be valid. One rule for booleans everywhere: ``True``/``False`` are never
+numbers (``isinstance(True, int)`` holds in Python, so a YAML ``yes`` would otherwise pass as
+1), and only a real ``bool`` passes :func:`boolean`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from retnav.errors import ConfigError
+
+
+def is_number(value: Any) -> bool:
+    """True for a finite int or float that is not a bool."""
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
+def number(
+    field: str,
+    value: Any,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    unit: str = "",
+) -> float:
+    """Check a finite number in [lo, hi] (open ends on request); returns it as float.
+
+    ``unit`` is appended to the message, e.g. ``" mm"``.
+    """
+    ok = is_number(value)
+    if ok:
+        v = float(value)
+        ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ConfigError(field, value, f"a finite number in {_interval(lo, hi, lo_open, hi_open)}"
+                          f"{unit}")
+    return float(value)
+
+
+def positive(field: str, value: Any, unit: str = "") -> float:
+    """A finite number > 0."""
+    if not is_number(value) or value <= 0:
+        raise ConfigError(field, value, f"a positive finite number{unit}")
+    return float(value)
+
+
+def nonneg(field: str, value: Any, unit: str = "") -> float:
+    """A finite number >= 0."""
+    if not is_number(value) or value < 0:
+        raise ConfigError(field, value, f"a non-negative finite number{unit}")
+    return float(value)
+
+
+def integer(field: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
+    """An int (not a bool) in [lo, hi] where given."""
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    ok = ok and (lo is None or value >= lo) and (hi is None or value <= hi)
+    if not ok:
+        lo_s = "-inf" if lo is None else str(lo)
+        hi_s = "inf" if hi is None else str(hi)
+        raise ConfigError(field, value, f"an integer in [{lo_s}, {hi_s}]")
+    return int(value)
+
+
+def boolean(field: str, value: Any) -> bool:
+    """A real bool: true or false (not 0/1, not a string)."""
+    if not isinstance(value, bool):
+        raise ConfigError(field, value, "true or false")
+    return value
+
+
+def choice(field: str, value: Any, options: Sequence[str]) -> str:
+    """One of ``options``."""
+    if value not in options:
+        raise ConfigError(field, value, "one of " + ", ".join(repr(o) for o in options))
+    return str(value)
+
+
+def vector(field: str, value: Any, n: int, unit: str = "") -> list[float]:
+    """A list/tuple of ``n`` finite numbers."""
+    vals = list(value) if isinstance(value, list | tuple) or _is_listlike(value) else None
+    if vals is None or len(vals) != n or not all(is_number(v) for v in vals):
+        raise ConfigError(field, value, f"{n} finite numbers{unit}")
+    return [float(v) for v in vals]
+
+
+def interval(
+    field: str,
+    value: Any,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    positive_low: bool = False,
+    unit: str = "",
+) -> tuple[float, float]:
+    """A pair [low, high] of finite numbers with lo <= low <= high <= hi (low > 0 if asked)."""
+    vals = vector(field, value, 2, unit)
+    a, b = vals
+    if a > b or a < lo or b > hi or (positive_low and a <= 0):
+        extra = " and low > 0" if positive_low else ""
+        raise ConfigError(
+            field, value, f"a pair [low, high] with low <= high within "
+            f"{_interval(lo, hi, False, False)}{extra}{unit}"
+        )
+    return a, b
+
+
+def _is_listlike(value: Any) -> bool:
+    # OmegaConf's ListConfig is a Sequence but not a list.
+    return isinstance(value, Sequence) and not isinstance(value, str | bytes)
+
+
+def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    left = "(" if lo_open or lo == -math.inf else "["
+    right = ")" if hi_open or hi == math.inf else "]"
+    return f"{left}{lo:g}, {hi:g}{right}"
