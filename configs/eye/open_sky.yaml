@@ -6,8 +6,15 @@ kind: open_sky
 seed: 0
 incision_azimuth_deg: -100.0
 light:
-  position_mm: [6.0, 0.5, 7.5]
-  target_mm: [0.0, 0.0, 0.0]
+  # Drawn per eye seed (retnav.sim.variation): the pipe's tip on the right at an azimuth in
+  # azimuth_deg (0 = image right), radius_mm off axis, height_mm above the retina, aimed
+  # within aim_radius_mm of the pole. Set position_mm/target_mm to fix one pose for all eyes.
+  position_mm: null
+  target_mm: null
+  azimuth_deg: [-35.0, 35.0]
+  radius_mm: [4.5, 7.0]
+  height_mm: [6.0, 9.0]
+  aim_radius_mm: 1.0
   aperture_radius_mm: 0.2
   intensity: 1.0
   cone_half_angle_deg: 35.0
@@ -24,3 +31,10 @@ optics:
   floaters: 0
   vignette_radius: 0.0
   minutes_since_preparation: 0.0
+# Per-eye appearance, drawn per seed: factors (offset for haze) in [low, high].
+variation:
+  brightness: [0.8, 1.2]
+  vessel_contrast: [0.6, 1.3]
+  pigment: [0.8, 1.15]
+  haze: [0.0, 0.05]
+  magnification: [0.97, 1.03]

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from retnav import validate
 from retnav.errors import ConfigError
 
 EYE_KINDS = ("open_sky", "intact")
@@ -57,22 +58,69 @@ class LightConfig:
 
     ``position_mm`` is in the eye frame (origin at the posterior pole, z up); the light points at
     ``target_mm``. Its aperture radius sets the penumbra of the needle's shadow.
+
+    Per-eye pose: where ``position_mm`` (or ``target_mm``) is null, it is drawn from the eye's
+    seed (:func:`retnav.sim.variation.resolve_eye`): the pipe's tip at an azimuth in
+    ``azimuth_deg`` about the eye's z axis (0 = robot +x, the right of the image; 90 = +y),
+    ``radius_mm`` from the axis and ``height_mm`` above the posterior pole, aimed at a point
+    drawn uniformly within ``aim_radius_mm`` of the pole. The defaults of ``configs/eye/*.yaml``
+    span the poses a surgeon uses for a chandelier or hand-held pipe through the pars plana
+    (tip 4.5-7 mm off axis, 6-9 mm above the retina, on the side opposite the tool).
     """
 
-    position_mm: list[float] = field(default_factory=lambda: [6.0, 0.5, 7.5])
-    target_mm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    position_mm: list[float] | None = field(default_factory=lambda: [6.0, 0.5, 7.5])
+    target_mm: list[float] | None = field(default_factory=lambda: [0.0, 0.0, 0.0])
     aperture_radius_mm: float = 0.2
     intensity: float = 1.0
     cone_half_angle_deg: float = 35.0
     ambient: float = 0.25
+    azimuth_deg: list[float] = field(default_factory=lambda: [-35.0, 35.0])
+    radius_mm: list[float] = field(default_factory=lambda: [4.5, 7.0])
+    height_mm: list[float] = field(default_factory=lambda: [6.0, 9.0])
+    aim_radius_mm: float = 1.0
 
     def validate(self, prefix: str = "eye.light.") -> None:
-        _vec3(prefix, "position_mm", self.position_mm, " mm")
-        _vec3(prefix, "target_mm", self.target_mm, " mm")
+        if self.position_mm is not None:
+            _vec3(prefix, "position_mm", self.position_mm, " mm (or null: drawn per seed)")
+        if self.target_mm is not None:
+            _vec3(prefix, "target_mm", self.target_mm, " mm (or null: drawn per seed)")
         _positive(prefix, "aperture_radius_mm", self.aperture_radius_mm, " mm")
         _nonneg(prefix, "intensity", self.intensity)
         _range(prefix, "cone_half_angle_deg", self.cone_half_angle_deg, 1.0, 89.0, " deg")
         _range(prefix, "ambient", self.ambient, 0.0, 1.0)
+        validate.interval(prefix + "azimuth_deg", self.azimuth_deg, -360.0, 360.0, unit=" deg")
+        validate.interval(prefix + "radius_mm", self.radius_mm, 0.0, 10.0, unit=" mm")
+        validate.interval(prefix + "height_mm", self.height_mm, 1.0, 20.0, positive_low=True,
+                          unit=" mm")
+        validate.number(prefix + "aim_radius_mm", self.aim_radius_mm, 0.0, 5.0, unit=" mm")
+
+
+@dataclass
+class AppearanceVariation:
+    """Per-eye appearance drawn from the seed (:func:`retnav.sim.variation.resolve_eye`).
+
+    Each entry is a [low, high] range a factor or offset is drawn from uniformly; [1, 1]
+    (offsets [0, 0]) switches it off, which is the dataclass default so that code-built eyes
+    stay as configured; ``configs/eye/*.yaml`` turn the variation on.
+
+    brightness: factor on the light pipe's intensity. vessel_contrast: factor on the vessels'
+    colour difference from the background. pigment: factor on the choroid's albedo (darker or
+    lighter fundus). haze: added to ``optics.haze``. magnification: factor on the microscope's
+    magnification (divides ``optics.mm_per_px``).
+    """
+
+    brightness: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    vessel_contrast: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    pigment: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    haze: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    magnification: list[float] = field(default_factory=lambda: [1.0, 1.0])
+
+    def validate(self, prefix: str = "eye.variation.") -> None:
+        validate.interval(prefix + "brightness", self.brightness, 0.2, 3.0)
+        validate.interval(prefix + "vessel_contrast", self.vessel_contrast, 0.0, 3.0)
+        validate.interval(prefix + "pigment", self.pigment, 0.2, 2.0)
+        validate.interval(prefix + "haze", self.haze, 0.0, 0.5)
+        validate.interval(prefix + "magnification", self.magnification, 0.8, 1.25)
 
 
 @dataclass
@@ -144,6 +192,7 @@ class EyeConfig:
     extent_mm: list[float] = field(default_factory=lambda: [10.5, 8.5])
     light: LightConfig = field(default_factory=LightConfig)
     optics: OpticsConfig = field(default_factory=OpticsConfig)
+    variation: AppearanceVariation = field(default_factory=AppearanceVariation)
 
     def validate(self, prefix: str = "eye.") -> None:
         if self.kind not in EYE_KINDS:
@@ -180,6 +229,7 @@ class EyeConfig:
             raise ConfigError(f"{prefix}extent_mm", ext, "[half-width x, half-width y] in [2, 12]")
         self.light.validate(prefix + "light.")
         self.optics.validate(prefix + "optics.")
+        self.variation.validate(prefix + "variation.")
 
 
 @dataclass
@@ -315,7 +365,9 @@ def intact_eye_config(**overrides: Any) -> EyeConfig:
     cfg = EyeConfig(
         kind="intact",
         incision_azimuth_deg=-80.0,
-        light=LightConfig(position_mm=[-6.0, 0.5, 7.5], intensity=1.6, ambient=0.12),
+        light=LightConfig(
+            position_mm=[-6.0, 0.5, 7.5], intensity=1.6, ambient=0.12, azimuth_deg=[145.0, 215.0]
+        ),
         optics=OpticsConfig(
             mm_per_px=0.022,
             k1=-0.12,

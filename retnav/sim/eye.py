@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from retnav.sim.config import EyeConfig
+from retnav.sim.variation import resolve_eye
 
 HEIGHT_STEP_MM = 0.025
 
@@ -88,6 +89,7 @@ class Eye:
 
     def __init__(self, cfg: EyeConfig) -> None:
         cfg.validate()
+        cfg = resolve_eye(cfg)  # the per-seed light pose and appearance (idempotent)
         self.cfg = cfg
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5E7A]))
         lo, hi = cfg.semi_axes_mm
@@ -264,6 +266,8 @@ class Eye:
     def _draw_albedo(self, rng: np.random.Generator) -> np.ndarray:
         g = self.tex_grid
         base = np.array([0.78, 0.36, 0.17]) * rng.uniform(0.85, 1.1, size=3)
+        base = base * self.cfg.variation.pigment[0]
+        self._base_albedo = base
         albedo = np.empty((g.ny, g.nx, 3), np.float32)
         albedo[:] = base.astype(np.float32)
         # Low-frequency colour variation (a few mm) and choroidal mottling (tenths of mm).
@@ -343,6 +347,10 @@ class Eye:
         for pts, width, vein in sorted(segments, key=lambda s: s[1]):
             px = np.round(self._to_tex_px(pts) * 16).astype(np.int32).reshape(-1, 1, 2)
             col = (0.42, 0.07, 0.05) if vein else (0.62, 0.14, 0.08)
+            c = self.cfg.variation.vessel_contrast[0]
+            if c != 1.0:
+                col = tuple(float(np.clip(b + c * (v - b), 0.0, 1.0))
+                            for v, b in zip(col, self._base_albedo, strict=True))
             thick = max(1, int(round(width * scale)))
             cv2.polylines(albedo, [px], False, col, thick, cv2.LINE_AA, shift=4)
             if width > 0.18:

@@ -8,6 +8,7 @@ the configs' seeds.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +22,7 @@ from retnav.sim.render import Renderer
 from retnav.sim.robot import Robot
 from retnav.sim.sclera import Sclera, rcm_offset
 from retnav.sim.stage import Stage
+from retnav.sim.variation import resolve_eye
 
 
 @dataclass
@@ -81,6 +83,9 @@ class World:
 
     def __init__(self, cfg: WorldConfig) -> None:
         cfg.validate()
+        # The eye as drawn for its seed (light pose, appearance, magnification): the camera
+        # and every reader of ``world.cfg`` see the same concrete values.
+        cfg = dataclasses.replace(cfg, eye=resolve_eye(cfg.eye))
         self.cfg = cfg
         self.eye = Eye(cfg.eye)
         self.camera = Camera(cfg.camera, cfg.eye.optics)
