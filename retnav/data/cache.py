@@ -2,8 +2,10 @@
 
 Layout of a cache folder (memory-mappable ``.npy`` arrays plus a manifest)::
 
-    images.npy    (N, S, S, 3) uint8 RGB, resized to the network input
-    goal_px.npy   (N, 2) float32 px in the resized image (u right, v down)
+    images.npy    (N, S, S, 3) uint8 RGB, resized to the network input (input "frame"), or
+                  (N, K, S, S, 3) goal-centred views at K scales (input "fovea")
+    goal_px.npy   (N, 2) float32 px (u right, v down) in the resized image ("frame") or in
+                  the full-resolution frame ("fovea")
     d.npy         (N, 3) float32 mm, d = goal - tip, robot frame
     y.npy         (N, 3) int64 bin indices (-1 where out of range)
     in_range.npy  (N,) bool
@@ -35,7 +37,7 @@ from retnav.data.bins import BinSpec
 from retnav.data.config import PrepareConfig
 from retnav.data.labels import bin_labels, trajectory_labels
 from retnav.data.mcap_io import iter_recordings, read_recording
-from retnav.data.transforms import resize_frame, scale_goal_px
+from retnav.data.transforms import fovea_views, resize_frame, scale_goal_px
 from retnav.errors import DataError
 
 CACHE_SCHEMA_VERSION = 1
@@ -79,19 +81,21 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
             rec = read_recording(p, with_images=False)
             if not rec.states:
                 raise DataError(f"{p}: the recording holds no frames")
-            good.append((p, rec))
+            good.append((p, _keep_rows(_labels(p, rec)[2], cfg)))
         except DataError as exc:
             bad.append({"path": p, "error": str(exc)})
     if not good:
         raise DataError("no usable recording; problems:\n  " + "\n  ".join(b["error"] for b in bad))
-    n_total = sum(len(r.states) for _, r in good)
+    n_total = sum(len(keep) for _, keep in good)
     s = cfg.image_size
+    fovea = cfg.input == "fovea"
+    img_shape = (len(cfg.fovea_factors), s, s, 3) if fovea else (s, s, 3)
     tmp = out_dir.rstrip("/") + ".tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     os.makedirs(tmp)
     mm = np.lib.format.open_memmap
     arr = {
-        "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n_total, s, s, 3)),
+        "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n_total, *img_shape)),
         "goal_px": np.zeros((n_total, 2), np.float32),
         "d": np.zeros((n_total, 3), np.float32),
         "y": np.zeros((n_total, 3), np.int64),
@@ -107,7 +111,7 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, desc="prepare", unit="frame", dynamic_ncols=True)
-    for p, _rec_states in good:
+    for p, keep in good:
         try:
             rec = read_recording(p, with_images=True)
         except DataError as exc:  # changed or damaged between the passes
@@ -116,32 +120,30 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         meta = rec.metadata
         src_hw = (int(meta["camera"]["height"]), int(meta["camera"]["width"]))
         eye_seed = int(meta["retnav"]["eye_seed"])
-        states = rec.states
-        traj = np.array([st["traj"] for st in states])
-        tips = np.array([st["tip_p"] for st in states], float)
-        n = len(states)
-        d = np.zeros((n, 3))
-        goal = np.zeros((n, 2))
-        goal_by_traj = {e["traj"]: e["goal_px"] for e in rec.events if e["event"] == "end"}
-        for t in np.unique(traj):
-            sel = np.flatnonzero(traj == t)
-            d[sel] = trajectory_labels(tips[sel])
-            if int(t) not in goal_by_traj:
-                raise DataError(f"{p}: trajectory {t} has no end event with its goal")
-            goal[sel] = goal_by_traj[int(t)]
+        traj, _, d, goal = _labels(p, rec)
+        if len(keep) and keep[-1] >= len(d):
+            bad.append({"path": p, "error": f"{p}: changed between the passes"})
+            continue
+        traj, d, goal = traj[keep], d[keep], goal[keep]
+        states = [rec.states[i] for i in keep]
+        n = len(keep)
         idx, ok, report = bin_labels(d, spec)
         reports.append(report)
         sl = slice(row, row + n)
-        for i, img in enumerate(rec.images):
-            bgr = cv2.imdecode(np.frombuffer(img, np.uint8), cv2.IMREAD_COLOR)
+        for i, src in enumerate(keep):
+            bgr = cv2.imdecode(np.frombuffer(rec.images[src], np.uint8), cv2.IMREAD_COLOR)
             if bgr is None:
-                raise DataError(f"{p}: frame {i} does not decode as {rec.fmt[i]}")
-            arr["images"][row + i] = resize_frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), s)
+                raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            if fovea:
+                arr["images"][row + i] = fovea_views(rgb, goal[i:i + 1], s, cfg.fovea_factors)[0]
+            else:
+                arr["images"][row + i] = resize_frame(rgb, s)
             if bar is not None and i % 50 == 49:
                 bar.update(50)
         if bar is not None:
             bar.update(n % 50)
-        arr["goal_px"][sl] = scale_goal_px(goal, src_hw, s)
+        arr["goal_px"][sl] = goal if fovea else scale_goal_px(goal, src_hw, s)
         arr["d"][sl] = d
         arr["y"][sl] = idx
         arr["in_range"][sl] = ok
@@ -180,6 +182,7 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         "package_version": retnav.__version__,
         "created_unix": time.time(),
         "image_size": s,
+        "input": cfg.input_spec(),
         "bins": spec.to_dict(),
         "bins_digest": spec.digest(),
         "n_samples": row,
@@ -198,7 +201,7 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
     }
     manifest["digest"] = hashlib.sha256(
         json.dumps(
-            {k: manifest[k] for k in ("schema_version", "image_size", "bins", "sources")},
+            {k: manifest[k] for k in ("schema_version", "image_size", "input", "bins", "sources")},
             sort_keys=True,
         ).encode()
     ).hexdigest()[:16]
@@ -216,6 +219,33 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
     return manifest
 
 
+def _labels(p: str, rec: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame of a recording: trajectory (n,), tip (n, 3) mm, d = p_last - p_t (n, 3) mm
+    (robot frame) and the trajectory's goal pixel (n, 2) px in the full-resolution frame."""
+    states = rec.states
+    traj = np.array([st["traj"] for st in states])
+    tips = np.array([st["tip_p"] for st in states], float)
+    d = np.zeros((len(states), 3))
+    goal = np.zeros((len(states), 2))
+    goal_by_traj = {e["traj"]: e["goal_px"] for e in rec.events if e["event"] == "end"}
+    for t in np.unique(traj):
+        sel = np.flatnonzero(traj == t)
+        d[sel] = trajectory_labels(tips[sel])
+        if int(t) not in goal_by_traj:
+            raise DataError(f"{p}: trajectory {t} has no end event with its goal")
+        goal[sel] = goal_by_traj[int(t)]
+    return traj, tips, d, goal
+
+
+def _keep_rows(d: np.ndarray, cfg: PrepareConfig) -> np.ndarray:
+    """Indices of the frames to cache: all within ``far_mm`` of the goal, every
+    ``far_stride``-th beyond."""
+    r = np.linalg.norm(d, axis=1)
+    far = r >= cfg.far_mm
+    rank = np.cumsum(far) - 1
+    return np.flatnonzero(~far | (rank % cfg.far_stride == 0))
+
+
 @dataclass
 class Cache:
     """A loaded cache: ``arrays[name]`` memory-mapped, ``manifest`` its JSON, ``spec`` bins."""
@@ -229,8 +259,15 @@ class Cache:
         return int(self.manifest["n_samples"])
 
 
-def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None = None) -> Cache:
-    """Open a cache; with ``image_size``/``bins``, refuse one that differs, saying how."""
+def cache_input(manifest: dict[str, Any]) -> dict[str, Any]:
+    """The manifest's input spec; caches from before the fovea hold whole frames."""
+    return manifest.get("input") or {"kind": "frame", "size": manifest.get("image_size")}
+
+
+def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None = None,
+               input_spec: dict[str, Any] | None = None) -> Cache:
+    """Open a cache; with ``image_size``/``bins``/``input_spec``, refuse one that differs,
+    saying how."""
     mpath = os.path.join(path, "manifest.json")
     if not os.path.exists(mpath):
         raise DataError(
@@ -247,6 +284,8 @@ def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None
         diffs.append(f"schema_version {manifest.get('schema_version')} != {CACHE_SCHEMA_VERSION}")
     if image_size is not None and manifest.get("image_size") != image_size:
         diffs.append(f"image_size {manifest.get('image_size')} != expected {image_size}")
+    if input_spec is not None and cache_input(manifest) != input_spec:
+        diffs.append(f"input {cache_input(manifest)} != expected {input_spec}")
     spec = BinSpec.from_dict(manifest["bins"])
     if bins is not None and spec != bins:
         diffs.append(f"bins {spec.to_dict()} != expected {bins.to_dict()}")

@@ -87,9 +87,15 @@ class CollectConfig:
 
 @dataclass
 class PrepareConfig:
-    """The training cache: images resized to ``image_size`` px and binned labels.
+    """The training cache: the network's input per frame and binned labels.
 
-    ``bins``: lower edges (mm) per axis, bin width (mm) and counts, the paper's defaults.
+    ``input``: ``"frame"`` stores the whole frame resized to ``image_size`` px (the paper's
+    input); ``"fovea"`` stores, per frame, goal-centred views of ``image_size`` px at the
+    shrink factors ``fovea_factors`` (:func:`retnav.data.transforms.fovea_views`), with the
+    goal in full-frame pixels. ``far_stride``: keep every frame within ``far_mm`` of the goal
+    and only every ``far_stride``-th one beyond (1 = all), so the last millimetres, which
+    navigation needs, weigh more. ``bins``: lower edges (mm) per axis, bin width (mm) and
+    counts, the paper's defaults.
     """
 
     image_size: int = 128
@@ -97,6 +103,10 @@ class PrepareConfig:
     bin_width_mm: float = 0.02
     n_bins: list[int] = field(default_factory=lambda: [854, 887, 360])
     progress: bool = True
+    input: str = "frame"
+    fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
+    far_mm: float = 3.0
+    far_stride: int = 1
 
     def validate(self, prefix: str = "prepare.") -> None:
         if not isinstance(self.image_size, int) or not 16 <= self.image_size <= 1024:
@@ -109,6 +119,26 @@ class PrepareConfig:
             raise ConfigError(f"{prefix}n_bins", self.n_bins, "three positive integers")
         if not isinstance(self.bin_width_mm, int | float) or not 0 < self.bin_width_mm <= 1.0:
             raise ConfigError(f"{prefix}bin_width_mm", self.bin_width_mm, "a width in (0, 1] mm")
+        if self.input not in ("frame", "fovea"):
+            raise ConfigError(f"{prefix}input", self.input, "'frame' or 'fovea'")
+        f = list(self.fovea_factors)
+        if not f or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= 16
+                            for k in f) or f != sorted(set(f)):
+            raise ConfigError(f"{prefix}fovea_factors", self.fovea_factors,
+                              "increasing distinct integers in [1, 16], e.g. [1, 2, 4]")
+        if not isinstance(self.far_mm, int | float) or not 0 < self.far_mm <= 20:
+            raise ConfigError(f"{prefix}far_mm", self.far_mm, "a distance in (0, 20] mm")
+        if isinstance(self.far_stride, bool) or not isinstance(self.far_stride, int) or (
+            self.far_stride < 1
+        ):
+            raise ConfigError(f"{prefix}far_stride", self.far_stride, "an integer >= 1")
+
+    def input_spec(self) -> dict[str, Any]:
+        """What the cache's ``images`` hold, as recorded in its manifest."""
+        if self.input == "fovea":
+            return {"kind": "fovea", "size": self.image_size,
+                    "factors": [int(k) for k in self.fovea_factors]}
+        return {"kind": "frame", "size": self.image_size}
 
     def bin_spec(self) -> Any:
         from retnav.data.bins import BinSpec
@@ -122,15 +152,23 @@ class PrepareConfig:
 
 @dataclass
 class Augment:
-    """Photometric augmentation (off by default): brightness/contrast jitter and noise."""
+    """Photometric augmentation (off by default), drawn per sample and applied alike to all
+    of a sample's views: brightness offset (fraction of 255), contrast gain, per-channel colour
+    gain (white balance), gamma (log-uniform in [1 / (1 + gamma), 1 + gamma]) and pixel noise
+    (std, grey levels). Nothing geometric: a shift or flip would break the image-to-robot
+    mapping that the label d lives in.
+    """
 
     brightness: float = 0.0
     contrast: float = 0.0
     noise_std: float = 0.0
+    color: float = 0.0
+    gamma: float = 0.0
 
     @property
     def active(self) -> bool:
-        return self.brightness > 0 or self.contrast > 0 or self.noise_std > 0
+        return (self.brightness > 0 or self.contrast > 0 or self.noise_std > 0
+                or self.color > 0 or self.gamma > 0)
 
 
 @dataclass

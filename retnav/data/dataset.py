@@ -101,11 +101,20 @@ class CacheDataset(Dataset):
         }
 
     def _augment(self, images: np.ndarray) -> np.ndarray:
+        """(n, ..., 3) uint8 -> the same, jittered per sample (see :class:`Augment`)."""
         aug, n = self.augment, len(images)
+        shape = (n,) + (1,) * (images.ndim - 1)
+        axes = tuple(range(1, images.ndim))
         x = images.astype(np.float32)
-        gain = 1.0 + self.rng.uniform(-aug.contrast, aug.contrast, (n, 1, 1, 1))
-        bias = 255.0 * self.rng.uniform(-aug.brightness, aug.brightness, (n, 1, 1, 1))
-        mean = x.mean(axis=(1, 2, 3), keepdims=True)
+        if aug.gamma > 0:
+            g = np.exp(self.rng.uniform(-1.0, 1.0, shape) * np.log1p(aug.gamma))
+            x = 255.0 * (x / 255.0) ** g
+        if aug.color > 0:
+            cshape = (n,) + (1,) * (images.ndim - 2) + (3,)
+            x *= 1.0 + self.rng.uniform(-aug.color, aug.color, cshape)
+        gain = 1.0 + self.rng.uniform(-aug.contrast, aug.contrast, shape)
+        bias = 255.0 * self.rng.uniform(-aug.brightness, aug.brightness, shape)
+        mean = x.mean(axis=axes, keepdims=True)
         x = (x - mean) * gain + mean + bias
         if aug.noise_std > 0:
             x += self.rng.normal(0.0, aug.noise_std, x.shape)
@@ -167,19 +176,21 @@ try:
         """Train/val(/holdout) loaders over one cache, split by trajectory."""
 
         def __init__(
-            self, cfg: DataConfig, image_size: int | None = None, bins: Any = None
+            self, cfg: DataConfig, image_size: int | None = None, bins: Any = None,
+            input_spec: dict[str, Any] | None = None,
         ) -> None:
             super().__init__()
             cfg.validate()
             self.cfg = cfg
-            self.image_size, self.bins = image_size, bins
+            self.image_size, self.bins, self.input_spec = image_size, bins, input_spec
             self.cache: Cache | None = None
 
         def setup(self, stage: str | None = None) -> None:
             if self.cache is not None:
                 return
             c = self.cfg
-            self.cache = load_cache(c.cache_dir, image_size=self.image_size, bins=self.bins)
+            self.cache = load_cache(c.cache_dir, image_size=self.image_size, bins=self.bins,
+                                    input_spec=self.input_spec)
             a = self.cache.arrays
             tr, va, ho = split_by_trajectory(
                 a["traj_id"], a["eye_id"], c.val_fraction, c.split_seed, c.holdout_eyes

@@ -94,3 +94,82 @@ def unscale_goal_px(goal_px: np.ndarray, src_hw: tuple[int, int], size: int) -> 
     """Inverse of :func:`scale_goal_px`: (N, 2) resized px -> (N, 2) float64 source px."""
     g = _check_goals(goal_px)
     return (g + 0.5) / _scales(src_hw, size) - 0.5
+
+
+#: The fovea's default levels: native scale, x2 and x4 coarser, each ``size`` px square.
+FOVEA_FACTORS = (1, 2, 4)
+
+
+def _check_factors(factors: tuple[int, ...] | list[int]) -> tuple[int, ...]:
+    f = tuple(factors)
+    if not f or not all(isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1
+                        for k in f) or list(f) != sorted(set(f)):
+        raise ConfigError("fovea_factors", list(f),
+                          "increasing distinct positive integers, e.g. [1, 2, 4]")
+    return tuple(int(k) for k in f)
+
+
+def fovea_pyramid(frame: np.ndarray, factors: tuple[int, ...] | list[int] = FOVEA_FACTORS
+                  ) -> list[np.ndarray]:
+    """The frame at each fovea level: ``frame`` shrunk by each factor with pixel-area
+    averaging (exact integer factors, so level k's pixel j covers source pixels
+    [k j, k j + k)). Computed once per frame and shared by all its goals.
+
+    Args:
+        frame: (H, W, 3) uint8 RGB, full resolution.
+        factors: increasing integer shrink factors (1 = native).
+
+    Returns:
+        one (ceil(H / k), ceil(W / k), 3) uint8 array per factor (the frame is edge-padded
+        to a multiple of the factor first).
+    """
+    frame = _check_frame(frame)
+    out = []
+    for k in _check_factors(factors):
+        if k == 1:
+            out.append(np.ascontiguousarray(frame))
+            continue
+        h, w = frame.shape[:2]
+        ph, pw = (-h) % k, (-w) % k
+        src = np.pad(frame, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else frame
+        out.append(cv2.resize(np.ascontiguousarray(src), ((w + pw) // k, (h + ph) // k),
+                              interpolation=cv2.INTER_AREA))
+    return out
+
+
+def fovea_views(
+    frame: np.ndarray | list[np.ndarray],
+    goal_px: np.ndarray,
+    size: int,
+    factors: tuple[int, ...] | list[int] = FOVEA_FACTORS,
+) -> np.ndarray:
+    """Goal-centred crops at several scales: the network's fovea input.
+
+    Level k is a ``size`` x ``size`` window of the frame shrunk by ``factors[k]``, centred
+    (sub-pixel, bilinear) on the goal, so it covers ``size * factors[k]`` source pixels: the
+    finest level keeps native resolution around the goal, the coarser ones the context where
+    the tip and its shadow are when far away. The goal sits at pixel ((size - 1) / 2,
+    (size - 1) / 2) of every level; outside the frame the edge is replicated.
+
+    Args:
+        frame: (H, W, 3) uint8 RGB full-resolution frame, or its :func:`fovea_pyramid`.
+        goal_px: (N, 2) float px (u right, v down) in the full-resolution frame.
+        size: side of each view (px).
+        factors: increasing integer shrink factors.
+
+    Returns:
+        (N, K, size, size, 3) uint8 RGB, K = len(factors).
+    """
+    size = _check_size(size)
+    factors = _check_factors(factors)
+    levels = frame if isinstance(frame, list) else fovea_pyramid(frame, factors)
+    if len(levels) != len(factors):
+        raise DataError(f"{len(levels)} pyramid levels for {len(factors)} fovea factors")
+    g = _check_goals(goal_px)
+    out = np.empty((len(g), len(factors), size, size, 3), np.uint8)
+    for k, (lvl, f) in enumerate(zip(levels, factors, strict=True)):
+        # A source pixel centre u maps to (u + 0.5) / f - 0.5 in the level shrunk by f.
+        c = (g + 0.5) / f - 0.5
+        for i in range(len(g)):
+            out[i, k] = cv2.getRectSubPix(lvl, (size, size), (float(c[i, 0]), float(c[i, 1])))
+    return out

@@ -18,7 +18,7 @@ from retnav.data.bins import BinSpec
 from retnav.errors import ConfigError
 
 ARCHS = ("resnet18",)
-FUSIONS = ("early", "late")
+FUSIONS = ("early", "late", "fovea")
 MASKS = ("gaussian", "binary")
 SCHEDULES = ("cosine", "onecycle", "constant")
 DECODES = ("expectation", "argmax")
@@ -84,7 +84,11 @@ class ModelConfig:
         input_size: side of the square network input (px); frames are resized to it.
         fusion: ``"early"`` = the paper's 4-channel input (RGB + goal layer), one full forward
             per goal; ``"late"`` = image features computed once per frame, the goal enters
-            the heads (fast for the ~200 goals of the geometry step).
+            the heads (fast for the ~200 goals of the geometry step); ``"fovea"`` =
+            goal-centred views at the shrink factors ``fovea_factors`` (native resolution
+            around the goal, coarser context around it; see
+            :func:`retnav.data.transforms.fovea_views`), stacked as channels with the goal's
+            normalised position in the ``frame_hw`` frame, one forward per goal.
         mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
             whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
             binary disc; the goal is quantised to whole pixels of the resized input).
@@ -128,6 +132,15 @@ class ModelConfig:
     min_lr_frac: float = 0.01
     last_mm: float = 2.0
     channels_last: bool = True
+    fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
+    frame_hw: list[int] = field(default_factory=lambda: [480, 640])
+
+    def input_spec(self) -> dict[str, Any]:
+        """The training cache input this model reads (see ``PrepareConfig.input_spec``)."""
+        if self.fusion == "fovea":
+            return {"kind": "fovea", "size": self.input_size,
+                    "factors": [int(k) for k in self.fovea_factors]}
+        return {"kind": "frame", "size": self.input_size}
 
     def validate(self) -> ModelConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
@@ -165,6 +178,16 @@ class ModelConfig:
             raise ConfigError("model.channels_last", self.channels_last, "true or false")
         _finite("model.last_mm", self.last_mm, lo=0.0, lo_open=True,
                 valid="a positive distance in mm")
+        f = list(self.fovea_factors)
+        if not f or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= 16
+                            for k in f) or f != sorted(set(f)):
+            raise ConfigError("model.fovea_factors", self.fovea_factors,
+                              "increasing distinct integers in [1, 16], e.g. [1, 2, 4]")
+        hw = list(self.frame_hw)
+        if len(hw) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 16
+                                   for v in hw):
+            raise ConfigError("model.frame_hw", self.frame_hw,
+                              "[height, width] of the camera frame in px, e.g. [480, 640]")
         return self
 
     def bin_spec(self) -> BinSpec:

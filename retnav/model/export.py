@@ -73,8 +73,7 @@ class NavigationGraph(nn.Module):
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """image uint8 (1, S, S, 3), goal_px float32 (N, 2) resized px -> d_mm (N, 3),
         std_mm (N, 3) (mm, goal - tip, robot frame) and logits (N, n_x), (N, n_y), (N, n_z)."""
-        lx, ly, lz = self.net.logits_multi(image, goal_px.unsqueeze(0))
-        lx, ly, lz = lx[0], ly[0], lz[0]
+        lx, ly, lz = self.net.graph_logits(image, goal_px)
         d, s = self.net.decode(lx, ly, lz)
         return d, s, lx, ly, lz
 
@@ -126,10 +125,25 @@ def _check_sigma2(table: Any) -> None:
                           f"{s2.shape[0] + 1} edges for {s2.shape[0]} groups")
 
 
-def _probe_inputs(size: int, n: int, seed: int = 0) -> tuple[Tensor, Tensor]:
+def graph_input_shape(cfg: ModelConfig) -> list[Any]:
+    """The exported graph's ``image`` input: (1, S, S, 3), or the fovea's per-goal views
+    ("n_goals", K, S, S, 3)."""
+    s = cfg.input_size
+    if cfg.fusion == "fovea":
+        return ["n_goals", len(cfg.fovea_factors), s, s, 3]
+    return [1, s, s, 3]
+
+
+def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, Tensor]:
     gen = torch.Generator().manual_seed(seed)
-    image = torch.randint(0, 256, (1, size, size, 3), dtype=torch.uint8, generator=gen)
-    goals = torch.rand((n, 2), generator=gen) * (size - 1)
+    s = cfg.input_size
+    if cfg.fusion == "fovea":
+        k = len(cfg.fovea_factors)
+        image = torch.randint(0, 256, (n, k, s, s, 3), dtype=torch.uint8, generator=gen)
+        hw = torch.tensor([cfg.frame_hw[1] - 1, cfg.frame_hw[0] - 1], dtype=torch.float32)
+        return image, torch.rand((n, 2), generator=gen) * hw
+    image = torch.randint(0, 256, (1, s, s, 3), dtype=torch.uint8, generator=gen)
+    goals = torch.rand((n, 2), generator=gen) * (s - 1)
     return image, goals
 
 
@@ -221,7 +235,7 @@ def export_model(
     try:
         files: dict[str, dict[str, Any]] = {}
         parity: dict[str, dict[str, float]] = {}
-        probes = [_probe_inputs(cfg.input_size, n, seed) for seed, n in ((0, 3), (1, 7))]
+        probes = [_probe_inputs(cfg, n, seed) for seed, n in ((0, 3), (1, 7))]
         with torch.no_grad():
             refs = [tuple(o.numpy() for o in graph(*p)) for p in probes]
         with _quiet(), torch.no_grad():
@@ -238,6 +252,8 @@ def export_model(
                     graph, probes[0], buf, dynamo=False, opset_version=ONNX_OPSET,
                     input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
                     dynamic_axes={"goal_px": {0: "n_goals"},
+                                  **({"image": {0: "n_goals"}} if cfg.fusion == "fovea"
+                                     else {}),
                                   **{k: {0: "n_goals"} for k in OUTPUT_NAMES}},
                 )
                 onnx_path = tmp / FILE_NAMES["onnx"]
@@ -268,10 +284,17 @@ def export_model(
             "fusion": cfg.fusion,
             "input_size": cfg.input_size,
             "channel_order": CHANNEL_ORDER,
-            "image": "uint8 (1, S, S, 3) RGB, resized with cv2.INTER_AREA "
-                     "(retnav.data.transforms.resize_frame)",
+            "image": ("uint8 (N, K, S, S, 3) RGB goal-centred views at the shrink factors "
+                      "fovea.factors (retnav.data.transforms.fovea_views)"
+                      if cfg.fusion == "fovea" else
+                      "uint8 (1, S, S, 3) RGB, resized with cv2.INTER_AREA "
+                      "(retnav.data.transforms.resize_frame)"),
             "goal_px_convention": "u right, v down, integer coordinates at pixel centres; "
-                                  "source -> resized: (g + 0.5) * S / (W, H) - 0.5",
+                                  + ("goal_px in full-frame px" if cfg.fusion == "fovea" else
+                                     "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
+            "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
+                       "frame_hw": [int(v) for v in cfg.frame_hw]}
+                      if cfg.fusion == "fovea" else None),
             "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean),
                               "std": list(cfg.std)},
             "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
@@ -282,8 +305,7 @@ def export_model(
             "cache_manifest_hash": cache_manifest_hash,
             "val_error_table": vet,
             "sigma2_table": s2,
-            "inputs": {"image": [1, cfg.input_size, cfg.input_size, 3],
-                       "goal_px": ["n_goals", 2]},
+            "inputs": {"image": graph_input_shape(cfg), "goal_px": ["n_goals", 2]},
             "outputs": list(OUTPUT_NAMES),
             "files": files,
             "parity_max_abs": parity,
@@ -481,6 +503,8 @@ def _verify(pred: NetworkPredictor, model_path: Path) -> None:
     s = pred.input_size
     image = np.zeros((1, s, s, 3), dtype=np.uint8)
     goals = np.array([[0.5 * (s - 1), 0.5 * (s - 1)], [0.0, s - 1.0]], dtype=np.float32)
+    if pred.fusion == "fovea":
+        image = np.zeros((2, len(pred.fovea_factors), s, s, 3), dtype=np.uint8)
     try:
         out = pred.runner(image, goals)
     except Exception as exc:

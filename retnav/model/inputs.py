@@ -63,21 +63,24 @@ def goal_layer(goal_px: Tensor, size: int, binary: bool, sigma_px: float) -> Ten
     return layer.unsqueeze(1)
 
 
-def check_goals(goal_px: Tensor, size: int) -> None:
-    """Raise :class:`DataError` unless every goal is finite and inside the (S, S) image.
+def check_goals(goal_px: Tensor, size: int | tuple[int, int]) -> None:
+    """Raise :class:`DataError` unless every goal is finite and inside the image.
 
-    The image extent is [-0.5, S - 0.5) on both axes. This forces a device sync; callers on
-    a hot path check once per many batches instead.
+    ``size``: S of an (S, S) input, or (W, H) of a frame. The image extent is
+    [-0.5, W - 0.5) x [-0.5, H - 0.5). This forces a device sync; callers on a hot path check
+    once per many batches instead.
     """
     if goal_px.ndim != 2 or goal_px.shape[1] != 2:
         raise DataError(f"goal_px has shape {tuple(goal_px.shape)}; expected (B, 2) px")
+    w, h = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
     g = goal_px.detach().to(torch.float64)
-    ok = torch.isfinite(g).all(dim=1) & (g >= -0.5).all(dim=1) & (g < size - 0.5).all(dim=1)
+    hi = torch.tensor([w - 0.5, h - 0.5], dtype=torch.float64, device=g.device)
+    ok = torch.isfinite(g).all(dim=1) & (g >= -0.5).all(dim=1) & (g < hi).all(dim=1)
     if not bool(ok.all()):
         row = int((~ok).nonzero()[0, 0])
         raise DataError(
             f"goal_px row {row} = {g[row].tolist()} is not a finite pixel inside the "
-            f"{size}x{size} input (each coordinate in [-0.5, {size - 0.5}))"
+            f"{w}x{h} image (u in [-0.5, {w - 0.5}), v in [-0.5, {h - 0.5}))"
         )
 
 

@@ -121,28 +121,44 @@ class RetNavModule(L.LightningModule):
             if key not in batch:
                 raise DataError(f"batch lacks {key!r}; it has {sorted(batch)}")
         img = batch["image"]
-        if img.dtype != torch.uint8 or img.ndim != 4 or img.shape[1] != self.net.input_size:
+        s = self.net.input_size
+        if self.cfg.fusion == "fovea":
+            k = len(self.cfg.fovea_factors)
+            ok = img.ndim == 5 and tuple(img.shape[1:]) == (k, s, s, 3)
+            want = f"uint8 (B, {k}, {s}, {s}, 3) fovea views"
+        else:
+            ok = img.ndim == 4 and tuple(img.shape[1:]) == (s, s, 3)
+            want = f"uint8 (B, {s}, {s}, 3)"
+        if img.dtype != torch.uint8 or not ok:
             raise DataError(
                 f"batch['image'] has dtype {img.dtype} and shape {tuple(img.shape)}; expected "
-                f"uint8 (B, {self.net.input_size}, {self.net.input_size}, 3)"
+                f"{want}"
             )
+
+    @property
+    def goal_extent(self) -> tuple[int, int]:
+        """(W, H) px of the image the goal pixels live in: the resized input, or the frame
+        for the fovea."""
+        if self.cfg.fusion == "fovea":
+            return int(self.cfg.frame_hw[1]), int(self.cfg.frame_hw[0])
+        return self.net.input_size, self.net.input_size
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         """Sum of the three cross-entropies on one batch; logs ``train/loss`` etc."""
         self._check_batch(batch)
         g = batch["goal_px"]
-        s = self.net.input_size
+        w, h = self.goal_extent
         # Accumulate a device-side count of bad goals and look at it only now and then, so
         # the hot path has no host-device sync.
         bad = (~(torch.isfinite(g).all(dim=1) & (g >= -0.5).all(dim=1)
-                 & (g < s - 0.5).all(dim=1))).sum()
+                 & (g[:, 0] < w - 0.5) & (g[:, 1] < h - 0.5))).sum()
         self._bad_goals = self._bad_goals.to(bad.device) + bad
         if batch_idx % CHECK_EVERY_N_STEPS == 0 and int(self._bad_goals) > 0:
-            check_goals(g, s)
+            check_goals(g, (w, h))
             raise DataError(
                 f"{int(self._bad_goals)} training goal pixels were non-finite or outside the "
-                f"{s}x{s} input in the last {CHECK_EVERY_N_STEPS} batches"
+                f"{w}x{h} image in the last {CHECK_EVERY_N_STEPS} batches"
             )
         logits = self.net(batch["image"], g)
         ce = self.losses(logits, batch["y"], batch.get("d"))
@@ -172,7 +188,7 @@ class RetNavModule(L.LightningModule):
         self._check_batch(batch)
         if "d" not in batch:
             raise DataError(f"validation batch lacks 'd' (mm); it has {sorted(batch)}")
-        check_goals(batch["goal_px"], self.net.input_size)
+        check_goals(batch["goal_px"], self.goal_extent)
         if not self._val:
             self.on_validation_epoch_start()
         logits = self.net(batch["image"], batch["goal_px"])

@@ -115,6 +115,12 @@ class GoalNet(nn.Module):
         lx, ly, lz = self.logits_multi(image, goal_px.unsqueeze(1))
         return lx.squeeze(1), ly.squeeze(1), lz.squeeze(1)
 
+    def graph_logits(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """The exported graph's call: one resized image (1, S, S, 3) uint8 and N goals
+        (N, 2) px -> logits (N, n_axis) x3 (the fovea overrides it with per-goal views)."""
+        lx, ly, lz = self.logits_multi(image, goal_px.unsqueeze(0))
+        return lx[0], ly[0], lz[0]
+
     def decode(self, lx: Tensor, ly: Tensor, lz: Tensor) -> tuple[Tensor, Tensor]:
         """Logits (..., n_axis) -> d (..., 3) mm (goal - tip, robot frame) and std (..., 3) mm.
 
@@ -247,6 +253,54 @@ class LateFusionNet(GoalNet):
         return self.goal_head(p, pooled, cells, goal_px, int(image.shape[1]))
 
 
+class FoveaNet(GoalNet):
+    """ResNet-18 over goal-centred views at K scales (see :mod:`retnav.data.transforms`).
+
+    Input channels: the K views' normalised RGB (3K) and two constant planes holding the goal's
+    position in the frame, scaled to [-1, 1] (the light's fall-off and the perspective depend
+    on where in the view the goal is). The goal itself needs no layer: it is the centre pixel
+    of every view, at sub-pixel precision.
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.n_levels: int = len(cfg.fovea_factors)
+        self.frame_h: float = float(cfg.frame_hw[0])
+        self.frame_w: float = float(cfg.frame_hw[1])
+        self.backbone = _resnet18_trunk(3 * self.n_levels + 2)
+        self.head_x = nn.Linear(512, self.n_bins[0])
+        self.head_y = nn.Linear(512, self.n_bins[1])
+        self.head_z = nn.Linear(512, self.n_bins[2])
+
+    def forward(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """views (B, K, S, S, 3) uint8 (:func:`retnav.data.transforms.fovea_views`), goal_px
+        (B, 2) float px in the full frame -> logits (B, n_x), (B, n_y), (B, n_z)."""
+        b = image.shape[0]
+        k = image.shape[1]
+        s = image.shape[2]
+        rgb = normalise_rgb(image.reshape(b * k, s, s, 3), self.mean, self.std)
+        rgb = rgb.reshape(b, 3 * k, s, s)
+        g = goal_px.to(torch.float32)
+        scale = torch.tensor([2.0 / self.frame_w, 2.0 / self.frame_h], dtype=torch.float32,
+                             device=g.device)
+        pos = (g + 0.5) * scale - 1.0  # (B, 2), the frame's extent -> [-1, 1]
+        planes = pos.view(b, 2, 1, 1).expand(b, 2, s, s)
+        x = torch.cat([rgb, planes], dim=1)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        f = self.backbone(x)
+        return self.head_x(f), self.head_y(f), self.head_z(f)
+
+    def graph_logits(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """See :meth:`GoalNet.graph_logits`: here ``image`` holds the N goals' views
+        (N, K, S, S, 3) uint8 and ``goal_px`` (N, 2) full-frame px."""
+        return self.forward(image, goal_px)
+
+    def logits_multi(self, image: Tensor, goal_px: Tensor) -> Logits:
+        """Not defined for the fovea: each goal has views of its own (use :meth:`forward`)."""
+        raise NotImplementedError("FoveaNet takes per-goal views; call forward(views, goal_px)")
+
+
 def build_net(cfg: ModelConfig) -> GoalNet:
     """The network that ``cfg.fusion`` selects (``cfg`` is validated first)."""
     cfg.validate()
@@ -254,8 +308,11 @@ def build_net(cfg: ModelConfig) -> GoalNet:
         net: GoalNet = EarlyFusionNet(cfg)
     elif cfg.fusion == "late":
         net = LateFusionNet(cfg)
+    elif cfg.fusion == "fovea":
+        net = FoveaNet(cfg)
     else:
-        raise ConfigError("model.fusion", cfg.fusion, "'early' or 'late'")  # pragma: no cover
+        raise ConfigError("model.fusion", cfg.fusion,
+                          "'early', 'late' or 'fovea'")  # pragma: no cover
     if cfg.channels_last:
         net = net.to(memory_format=torch.channels_last)
     return net

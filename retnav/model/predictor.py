@@ -15,7 +15,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from retnav.data.bins import BinSpec
-from retnav.data.transforms import resize_frame, scale_goal_px
+from retnav.data.transforms import fovea_pyramid, fovea_views, resize_frame, scale_goal_px
 from retnav.errors import ConfigError, DataError
 
 #: Runs the exported graph: image (1, S, S, 3) uint8, goal_px (N, 2) float32 resized px ->
@@ -79,7 +79,9 @@ class NetworkPredictor:
     cache's transform), the goals are mapped into the resized image
     (:func:`scale_goal_px`), and the N goals go through the graph in chunks of
     ``max_batch`` (one forward for N <= max_batch). With a late-fusion artifact the graph
-    computes the image features once per chunk.
+    computes the image features once per chunk. With a fovea artifact the predictor cuts
+    each goal's views from the full frame (:func:`retnav.data.transforms.fovea_views`, the
+    cache's own function), so no caller can crop differently from training.
 
     Args:
         runner: the graph (see :data:`Runner`).
@@ -96,33 +98,64 @@ class NetworkPredictor:
         self.bins = BinSpec.from_dict(meta["bin_spec"])
         self.fusion = str(meta.get("fusion", "early"))
         self.max_batch = max_batch
+        fov = meta.get("fovea") or {}
+        self.fovea_factors: tuple[int, ...] = tuple(int(k) for k in fov.get("factors", ()))
+        if self.fusion == "fovea" and not self.fovea_factors:
+            raise DataError(f"{meta.get('_sidecar_path', 'sidecar')}: a fovea artifact without "
+                            "fovea.factors")
+        self.frame_hw: tuple[int, ...] = tuple(int(v) for v in fov.get("frame_hw", ()))
 
-    def predict_resized(self, small: np.ndarray, goal_small: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
-        """Like :meth:`predict` on an already resized (S, S, 3) uint8 image and (N, 2)
-        resized-px goals; returns (N, 3) d_mm and (N, 3) std_mm, float64."""
-        s = self.input_size
-        if small.shape != (s, s, 3) or small.dtype != np.uint8:
-            raise DataError(f"resized image has shape {small.shape}, dtype {small.dtype}; "
-                            f"expected ({s}, {s}, 3) uint8")
-        n = goal_small.shape[0]
+    def predict_views(self, views: np.ndarray, goal_px: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Fovea artifacts: (N, K, S, S, 3) uint8 views (:func:`fovea_views`) and their (N, 2)
+        full-frame goal px -> (N, 3) d_mm and (N, 3) std_mm, float64."""
+        s, k = self.input_size, len(self.fovea_factors)
+        g = np.ascontiguousarray(goal_px, dtype=np.float32).reshape(-1, 2)
+        if views.shape != (len(g), k, s, s, 3) or views.dtype != np.uint8:
+            raise DataError(f"fovea views have shape {views.shape}, dtype {views.dtype}; "
+                            f"expected ({len(g)}, {k}, {s}, {s}, 3) uint8")
+        return self._run_chunks(lambda i, j: (np.ascontiguousarray(views[i:j]), g[i:j]), len(g))
+
+    def _run_chunks(self, chunk: Callable[[int, int], tuple[np.ndarray, np.ndarray]], n: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
         d = np.empty((n, 3), dtype=np.float64)
         sd = np.empty((n, 3), dtype=np.float64)
-        img = np.ascontiguousarray(small[None])
-        gs = np.ascontiguousarray(goal_small, dtype=np.float32)
         for i in range(0, n, self.max_batch):
-            out = self.runner(img, gs[i:i + self.max_batch])
+            out = self.runner(*chunk(i, i + self.max_batch))
             d[i:i + self.max_batch] = out[0]
             sd[i:i + self.max_batch] = out[1]
         if not (np.isfinite(d).all() and np.isfinite(sd).all()):
             raise DataError("the network returned a non-finite prediction")
         return d, sd
 
+    def predict_resized(self, small: np.ndarray, goal_small: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`predict` on the network's input as the training cache stores it: an
+        already resized (S, S, 3) uint8 image and (N, 2) resized-px goals, or for a fovea
+        artifact the (N, K, S, S, 3) (or one (K, S, S, 3)) views and (N, 2) full-frame goals;
+        returns (N, 3) d_mm and (N, 3) std_mm, float64."""
+        if self.fusion == "fovea":
+            v = small if small.ndim == 5 else small[None]
+            return self.predict_views(v, goal_small)
+        s = self.input_size
+        if small.shape != (s, s, 3) or small.dtype != np.uint8:
+            raise DataError(f"resized image has shape {small.shape}, dtype {small.dtype}; "
+                            f"expected ({s}, {s}, 3) uint8")
+        img = np.ascontiguousarray(small[None])
+        gs = np.ascontiguousarray(goal_small, dtype=np.float32)
+        return self._run_chunks(lambda i, j: (img, gs[i:j]), gs.shape[0])
+
     def predict(self, image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """See :meth:`Predictor.predict`."""
         image, g = check_predict_args(image, goal_px)
         if g.shape[0] == 0:
             return np.zeros((0, 3)), np.zeros((0, 3))
+        if self.fusion == "fovea":
+            if self.frame_hw and tuple(image.shape[:2]) != self.frame_hw:
+                raise DataError(f"frame is {image.shape[1]}x{image.shape[0]} px; the fovea "
+                                f"network was trained on {self.frame_hw[1]}x{self.frame_hw[0]}")
+            pyr = fovea_pyramid(image, self.fovea_factors)
+            return self.predict_views(fovea_views(pyr, g, self.input_size, self.fovea_factors), g)
         small = resize_frame(image, self.input_size)
         gs = scale_goal_px(g, image.shape[:2], self.input_size)
         return self.predict_resized(small, gs)

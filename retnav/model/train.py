@@ -133,7 +133,8 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     L.seed_everything(app.seed, workers=True, verbose=False)
 
-    dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec())
+    dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec(),
+                          input_spec=app.model.input_spec())
     dm.setup("fit")
     if len(dm.train_set) == 0:
         raise DataError(f"{app.data.cache_dir}: no in-range training samples after the split")

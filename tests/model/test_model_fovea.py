@@ -1,0 +1,165 @@
+"""The goal-centred fovea input: views, cache, network, export, and the chain to navigation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from retnav.configs import load
+from retnav.data.transforms import fovea_pyramid, fovea_views
+from retnav.errors import ConfigError, DataError
+from retnav.model.config import ModelConfig
+
+H, W = 480, 640
+
+
+def _blob(u0: float, v0: float, sigma: float = 5.0) -> np.ndarray:
+    uu, vv = np.meshgrid(np.arange(W), np.arange(H))
+    img = np.exp(-((uu - u0) ** 2 + (vv - v0) ** 2) / (2 * sigma**2))
+    return np.repeat((img * 255 + 0.5).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def _centroid(a: np.ndarray) -> np.ndarray:
+    a = a.astype(np.float64)
+    y, x = np.mgrid[: a.shape[0], : a.shape[1]]
+    return np.array([(a * x).sum(), (a * y).sum()]) / a.sum()
+
+
+@pytest.mark.parametrize("goal", [(301.3, 217.8), (77.05, 401.6)])
+def test_marker_at_the_goal_lands_at_the_view_centre_subpixel(goal) -> None:
+    s = 48
+    views = fovea_views(_blob(*goal), np.array([goal]), s, (1, 2, 4))
+    assert views.shape == (1, 3, s, s, 3) and views.dtype == np.uint8
+    for k in range(3):
+        c = _centroid(views[0, k, :, :, 0])
+        assert np.allclose(c, (s - 1) / 2, atol=0.02), (k, c)
+
+
+def test_marker_off_the_goal_lands_at_its_offset_scaled_per_level() -> None:
+    s, goal, off = 64, np.array([320.25, 240.5]), np.array([6.4, -4.8])
+    views = fovea_views(_blob(*(goal + off)), goal[None], s, (1, 2, 4))
+    for k, f in enumerate((1, 2, 4)):
+        c = _centroid(views[0, k, :, :, 0]) - (s - 1) / 2
+        assert np.allclose(c, off / f, atol=0.03), (f, c)
+
+
+def test_pyramid_shares_levels_and_bad_factors_are_refused() -> None:
+    frame = _blob(100.0, 100.0)
+    pyr = fovea_pyramid(frame, (1, 2, 4))
+    assert [p.shape[:2] for p in pyr] == [(480, 640), (240, 320), (120, 160)]
+    g = np.array([[100.0, 100.0], [400.2, 300.7]])
+    assert np.array_equal(fovea_views(pyr, g, 32, (1, 2, 4)), fovea_views(frame, g, 32))
+    with pytest.raises(ConfigError, match="fovea_factors"):
+        fovea_views(frame, g, 32, (2, 1))
+
+
+def test_fovea_net_uses_the_goal_position_planes() -> None:
+    from retnav.model.net import build_net
+
+    net = build_net(ModelConfig(fusion="fovea", input_size=32)).eval()
+    views = torch.randint(0, 256, (2, 3, 32, 32, 3), dtype=torch.uint8)
+    g = torch.tensor([[100.0, 100.0], [500.0, 400.0]])
+    with torch.no_grad():
+        a = net(views, g)
+        b = net(views, g.flip(0))
+    assert a[0].shape == (2, 854)
+    # Same views, other goal positions: the position planes change the output.
+    assert not torch.allclose(a[2], b[2])
+
+
+def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
+    from retnav.model.export import export_model, load_predictor, read_sidecar
+    from retnav.model.module import RetNavModule
+
+    cfg = ModelConfig(fusion="fovea", input_size=32)
+    module = RetNavModule(cfg).eval()
+    art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
+    meta = read_sidecar(art)
+    assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640]}
+    assert meta["inputs"]["image"] == ["n_goals", 3, 32, 32, 3]
+    assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
+    frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    goals = np.array([[320.0, 240.0], [100.5, 50.25], [600.0, 400.0]])
+    views = fovea_views(frame, goals, 32)
+    with torch.no_grad():
+        ref, _ = module.predict_mm(torch.from_numpy(views), torch.from_numpy(goals).float())
+    for backend in ("onnx", "torchscript"):
+        pred = load_predictor(art, backend=backend)
+        d, sd = pred.predict(frame, goals)
+        assert d.shape == sd.shape == (3, 3)
+        assert np.allclose(d, ref.numpy(), atol=1e-4)
+    with pytest.raises(DataError, match="640x480"):
+        pred.predict(frame[:240], np.array([[100.0, 100.0]]))
+    # A sidecar whose factors disagree with the graph is refused at load.
+    sc = art / "retnav_model.json"
+    bad = json.loads(sc.read_text())
+    bad["fovea"]["factors"] = [1, 2]
+    sc.write_text(json.dumps(bad))
+    with pytest.raises(DataError):
+        load_predictor(art)
+
+
+@pytest.fixture(scope="module", params=["open_sky", "intact"])
+def tiny_fovea_cache(request, tmp_path_factory):
+    from retnav.data.cache import prepare_cache
+    from retnav.data.collect import collect
+
+    kind = request.param
+    out = tmp_path_factory.mktemp(f"fovea_{kind}")
+    app = load("collect", [f"eye={kind}", "eye.seed=3", "collect.num_eyes=2",
+                           "collect.trajectories_per_eye=3", "collect.workers=1",
+                           "collect.progress=false", "collect.speed_mm_s=[3.0,5.0]",
+                           "prepare.image_size=32", "prepare.progress=false",
+                           "prepare.input=fovea", "prepare.far_stride=2"])
+    collect(app.world_config(), app.collect, str(out), app.eye.seed)
+    manifest = prepare_cache(str(out / kind), str(out / "cache"), app.prepare)
+    return kind, out / "cache", manifest
+
+
+def test_fovea_cache_layout(tiny_fovea_cache) -> None:
+    from retnav.data.cache import load_cache
+
+    kind, path, manifest = tiny_fovea_cache
+    assert manifest["input"] == {"kind": "fovea", "size": 32, "factors": [1, 2, 4]}
+    cache = load_cache(str(path), input_spec=manifest["input"])
+    imgs, d = cache.arrays["images"], cache.arrays["d"]
+    assert imgs.shape[1:] == (3, 32, 32, 3)
+    # far_stride=2 thinned the frames beyond 3 mm only.
+    r = np.linalg.norm(d, axis=1)
+    assert (r < 3.0).sum() > 0 and len(r) < sum(s["n_frames"] for s in manifest["sources"]) * 2
+    with pytest.raises(DataError, match="input"):
+        load_cache(str(path), input_spec={"kind": "frame", "size": 32})
+
+
+def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -> None:
+    """The whole chain on both eye kinds: a fovea network trains, exports, evaluates and
+    drives a navigation trial (its accuracy is not the point at this size)."""
+    from retnav.model.export import load_predictor
+    from retnav.model.train import run_train
+
+    kind, cache, _ = tiny_fovea_cache
+    run = tmp_path / "run"
+    app = load("train", [f"data.cache_dir={cache}", f"output_dir={run}", "model=resnet18_fovea",
+                         "model.input_size=32", "trainer.max_epochs=1",
+                         "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
+                         "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
+    s = run_train(app)
+    pred = load_predictor(s["artifact"])
+    assert pred.fusion == "fovea"
+    assert (run / "eval" / "errors.csv").is_file()
+    frame = np.zeros((H, W, 3), np.uint8)
+    d, _ = pred.predict(frame, np.array([[320.0, 240.0]]))
+    assert d.shape == (1, 3) and np.isfinite(d).all()
+    from retnav.nav.runner import run_protocol
+
+    protocol = "open_sky_no_cc" if kind == "open_sky" else "intact_no_cc"
+    nav = load("navigate", [f"protocol={protocol}", "predictor=network",
+                            f"predictor.path={s['artifact']}", "protocol.n_goals=1",
+                            f"eye={kind}", "eye.seed=3", f"output_dir={tmp_path / 'nav'}",
+                            "progress=false"])
+    summary = run_protocol(nav)
+    assert summary["n_goals"] == 1
+    assert (tmp_path / "nav" / "trials.csv").is_file()
