@@ -26,6 +26,8 @@ in retnav) and the result is in that same frame.
 
 from __future__ import annotations
 
+import math
+import operator
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -596,19 +598,26 @@ def _prior_terms(prior_center: np.ndarray, prior_radius: float) -> tuple[np.ndar
 
 
 def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """Radial distances (B, N) mm from points to the surfaces, and their Jacobian (B, N, 9).
+    """Radial distances from points to the surfaces of ``theta``, and their Jacobian.
 
     ``r = |e| - l``, ``e = p - c``, ``l = |e| / sqrt(F)`` the radial length, ``F = |L^T e|^2``:
     the signed distance along the ray from the centre, positive outside.  Near the bottom of
     the eye the ray is within a few degrees of the surface normal.
+
+    Args:
+        theta: (..., 9) parameters (centre mm, S mm^-1): (9,) for one surface, (B, 9) for B.
+        P: (N, 3) points shared by all surfaces, or (..., N, 3) one set per surface, mm.
+        jac: also return the Jacobian.
+    Returns:
+        r (..., N) mm, and d r / d theta (..., N, 9) (mm per parameter unit) or None.
     """
-    L = np.zeros((theta.shape[0], 3, 3))
-    L[:, TRIL_I, TRIL_J] = theta[:, 3:]
-    E = P - theta[:, None, :3]
+    L = np.zeros(theta.shape[:-1] + (3, 3))
+    L[..., TRIL_I, TRIL_J] = theta[..., 3:]
+    E = P - theta[..., None, :3]
     W = E @ L  # rows w^T = e^T L, i.e. w = L^T e
     # A singular candidate L gives F = 0: keep it finite so the step is simply rejected.
-    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum("bni,bni->bn", W, W), 1e-300))
-    n = np.sqrt(np.einsum("bni,bni->bn", E, E))
+    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum("...i,...i->...", W, W), 1e-300))
+    n = np.sqrt(np.einsum("...i,...i->...", E, E))
     r = n - n * inv_s
     if not jac:
         return r, None
@@ -616,118 +625,268 @@ def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray,
     J = np.empty(r.shape + (9,))
     # d r / d c = -(1 - 1/s) e / |e| - |e| / s^3 L L^T e;  d r / d S_m = |e| / s^3 e_i w_j.
     np.multiply(((inv_s - 1.0) / np.maximum(n, 1e-300))[..., None], E, out=J[..., :3])
-    J[..., :3] -= k[..., None] * (W @ np.swapaxes(L, 1, 2))
+    J[..., :3] -= k[..., None] * (W @ np.swapaxes(L, -1, -2))
     np.multiply(k[..., None] * E[..., TRIL_I], W[..., TRIL_J], out=J[..., 3:])
     return r, J
 
 
-def _residuals1(
-    theta: np.ndarray, P: np.ndarray, jac: bool
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """``_residuals`` for one parameter vector (9,): residuals (N,) and Jacobian (N, 9).
-
-    The same arithmetic on 2-D arrays, which saves most of the per-call overhead of the
-    batched form when a single fit is refined.
-    """
-    L = np.zeros((3, 3))
-    L[TRIL_I, TRIL_J] = theta[3:]
-    E = P - theta[:3]
-    W = E @ L
-    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum("ni,ni->n", W, W), 1e-300))
-    n = np.sqrt(np.einsum("ni,ni->n", E, E))
-    r = n - n * inv_s
-    if not jac:
-        return r, None
-    k = n * inv_s**3
-    J = np.empty((P.shape[0], 9))
-    np.multiply(((inv_s - 1.0) / np.maximum(n, 1e-300))[:, None], E, out=J[:, :3])
-    J[:, :3] -= k[:, None] * (W @ L.T)
-    np.multiply((k[:, None] * E)[:, TRIL_I], W[:, TRIL_J], out=J[:, 3:])
-    return r, J
-
-
 def _spd_solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve ``H x = b`` for a symmetric positive definite (9, 9) ``H`` by Cholesky (LAPACK
-    ``dposv``, a few microseconds); a general solve when ``H`` is not numerically positive
-    definite, zeros when it is singular."""
-    _, x, info = _DPOSV(H, b)
-    if info == 0:
-        return x
+    """Solve the damped normal equations ``H x = b`` (symmetric positive definite).
+
+    Args:
+        H: (9, 9) for one problem or (B, 9, 9) for a batch; b: (9,) or (B, 9).
+    Returns:
+        x of the shape of ``b``; zeros where a system is singular.
+
+    One system goes to LAPACK ``dposv`` (Cholesky, a few microseconds), with a general solve
+    when ``H`` is not numerically positive definite; a batch to the batched LU solver.
+    """
+    if H.ndim == 2:
+        _, x, info = _DPOSV(H, b)
+        if info == 0:
+            return x
+        try:
+            return np.linalg.solve(H, b)
+        except np.linalg.LinAlgError:
+            return np.zeros_like(b)
     try:
-        return np.linalg.solve(H, b)
+        return np.linalg.solve(H, b[..., None])[..., 0]
     except np.linalg.LinAlgError:
         return np.zeros_like(b)
 
 
-def _lm1(
-    theta0: np.ndarray,
-    P: np.ndarray,
-    w: np.ndarray,
-    theta_p: np.ndarray | None,
-    pd2: np.ndarray | None,
-    max_iter: int,
-    tol: float,
-) -> tuple[np.ndarray, float, np.ndarray]:
-    """``_lm`` for a single problem (the same iteration, on scalars and 2-D arrays).
+class _Batch:
+    """Per-replicate bookkeeping of ``_solve_map`` for B problems: values are arrays (B,)."""
+
+    select = staticmethod(np.where)
+    maximum = staticmethod(np.maximum)
+
+    @staticmethod
+    def full(value: Any, theta: np.ndarray) -> np.ndarray:
+        return np.full(theta.shape[0], value)
+
+    @staticmethod
+    def rows(x: np.ndarray) -> np.ndarray:
+        return x[:, None]  # a per-replicate value against (B, ...) arrays
+
+    @staticmethod
+    def any(x: np.ndarray) -> bool:
+        return bool(np.any(x))
+
+    @staticmethod
+    def all_active(x: np.ndarray, active: np.ndarray) -> bool:
+        return bool(np.all(x[active]))
+
+    @staticmethod
+    def not_(x: np.ndarray) -> np.ndarray:
+        return ~x
+
+    @staticmethod
+    def value(x: np.ndarray) -> np.ndarray:
+        return np.where(np.isfinite(x), x, np.inf)
+
+    @staticmethod
+    def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.einsum("bi,bi->b", a, b)  # row by row: (B, n), (B, n) -> (B,)
+
+    @staticmethod
+    def vecmat(v: np.ndarray, M: np.ndarray) -> np.ndarray:
+        return (v[:, None, :] @ M)[:, 0, :]  # (B, n), (B, n, m) -> (B, m)
+
+
+class _One:
+    """The same bookkeeping for one problem on Python scalars: numpy calls on (1,) arrays
+    would cost ~40 us an iteration, more than the problem's arithmetic."""
+
+    maximum = staticmethod(max)
+    not_ = staticmethod(operator.not_)
+    any = staticmethod(bool)
+
+    @staticmethod
+    def select(cond: bool, a: Any, b: Any) -> Any:
+        return a if cond else b
+
+    @staticmethod
+    def full(value: Any, theta: np.ndarray) -> Any:
+        return value
+
+    @staticmethod
+    def rows(x: Any) -> Any:
+        return x
+
+    @staticmethod
+    def all_active(x: bool, active: bool) -> bool:
+        return bool(x)
+
+    @staticmethod
+    def value(x: Any) -> float:
+        x = float(x)
+        return x if math.isfinite(x) else math.inf
+
+    @staticmethod
+    def dot(a: np.ndarray, b: np.ndarray) -> float:
+        return a @ b
+
+    @staticmethod
+    def vecmat(v: np.ndarray, M: np.ndarray) -> np.ndarray:
+        return v @ M
+
+
+@dataclass(frozen=True)
+class _MAPProblem:
+    """One or B weighted radial least-squares problems with an optional Gaussian prior
+
+    ``cost(theta) = sum_n w_n r_n(theta)^2 + (theta - theta_p)^T diag(pd2) (theta - theta_p)``,
+    dimensionless (~chi^2 with weights 1/sigma^2).
+
+    Attributes:
+        P: (N, 3) points (shared by a batch: bootstrap reweighting), or (B, N, 3), mm.
+        w: (N,) weights 1/sigma^2 for one problem, or (B, N) for a batch, mm^-2.
+        theta_p: (9,) prior mean (centre mm, S mm^-1), or None (no prior).
+        pd2: (9,) prior precision ``lam * d2`` (mm^-2 on the centre, mm^2 on S), or None.
+    """
+
+    P: np.ndarray
+    w: np.ndarray
+    theta_p: np.ndarray | None
+    pd2: np.ndarray | None
+
+    @property
+    def ops(self) -> type[_Batch] | type[_One]:
+        return _Batch if self.w.ndim == 2 else _One
+
+    def evaluate(self, theta: np.ndarray, jac: bool) -> tuple[Any, np.ndarray, np.ndarray | None]:
+        """Cost (a float, or (B,) for a batch; non-finite -> inf), residuals (N,) or (B, N) mm
+        and, if ``jac``, their Jacobian (N, 9) or (B, N, 9) at ``theta`` (9,) or (B, 9)."""
+        ops = self.ops
+        r, J = _residuals(theta, self.P, jac)
+        cost = ops.dot(self.w * r, r)
+        if self.theta_p is not None:
+            dt = theta - self.theta_p
+            cost = cost + (dt * dt) @ self.pd2
+        return ops.value(cost), r, J
+
+    def gauss_newton_step(
+        self, theta: np.ndarray, r: np.ndarray, J: np.ndarray, mu: Any
+    ) -> tuple[np.ndarray, Any]:
+        """The damped Gauss-Newton step and the cost decrease the quadratic model predicts.
+
+        Args:
+            theta: (9,) or (B, 9) current parameters; r: (N,) or (B, N) mm and J: (N, 9) or
+                (B, N, 9), residuals and Jacobian there; mu: float or (B,), Marquardt damping
+                relative to ``diag(H)``.
+        Returns:
+            step (9,) or (B, 9) in parameter units, and the predicted decrease, float or (B,).
+        """
+        ops = self.ops
+        Jw = J * self.w[..., None]
+        H = np.swapaxes(Jw, -1, -2) @ J  # (..., 9, 9), C-contiguous
+        g = ops.vecmat(r, Jw)  # (..., 9), half the cost's gradient
+        diag = H.reshape(H.shape[:-2] + (81,))[..., ::10]  # a view of the diagonal(s)
+        if self.theta_p is not None:
+            diag += self.pd2
+            g += self.pd2 * (theta - self.theta_p)
+        diag *= 1.0 + ops.rows(mu)  # Marquardt's scaling by diag(H)
+        step = _spd_solve(H, -g)
+        return step, -0.5 * ops.dot(g, step)
+
+
+def _line_search(
+    prob: _MAPProblem,
+    theta: np.ndarray,
+    step: np.ndarray,
+    pred: Any,
+    current: tuple[Any, np.ndarray],
+    full: tuple[Any, np.ndarray],
+    active: Any,
+) -> tuple[Any, Any, np.ndarray]:
+    """Armijo backtracking along ``step``: halve it (at most 5 times) until the cost falls by
+    at least a quarter of the model's prediction for the full step, keeping the best point.
 
     Args:
-        theta0: (9,) start; P: (N, 3) mm; w: (N,) mm^-2.
-        theta_p, pd2: prior mean (9,) and diagonal precision ``lam * d2`` (9,), or None.
+        prob: the problem(s); theta: (9,) or (B, 9); step: the full step(s), zero where
+            inactive; pred: predicted decrease of the full step(s), float or (B,);
+        current: cost and residuals ((N,) or (B, N) mm) at ``theta``;
+        full: the same at ``theta + step``;
+        active: bool or (B,) bool, the problems still iterating.
     Returns:
-        theta (9,), its cost, and its residuals (N,) mm.
+        the best fraction of the step (0: no point lowered the cost), its cost and residuals.
     """
-    prior = theta_p is not None and pd2 is not None
-    floor = 1e-26 * max(float(w.sum()), 1.0)
+    ops = prob.ops
+    cost, r = current
+    cost_c, r_c = full
+    better = active & (cost_c < cost)
+    best_t = ops.select(better, 1.0, 0.0)
+    best_c = ops.select(better, cost_c, cost)
+    best_r = ops.select(ops.rows(better), r_c, r)
+    todo = active & ops.not_(cost - cost_c >= 0.5 * pred)  # Armijo, c = 1/4 of -g.step
+    t = 1.0
+    for _ in range(5):
+        if not ops.any(todo):
+            break
+        t *= 0.5
+        c_t, r_t, _ = prob.evaluate(theta + t * step, False)
+        ok = todo & (c_t < best_c)
+        best_c = ops.select(ok, c_t, best_c)
+        best_t = ops.select(ok, t, best_t)
+        best_r = ops.select(ops.rows(ok), r_t, best_r)
+        todo &= ops.not_(cost - c_t >= 0.5 * t * pred)
+    return best_t, best_c, best_r
 
-    def cost_of(th: np.ndarray, r: np.ndarray) -> float:
-        c = float((w * r) @ r)
-        if prior:
-            dt = th - theta_p
-            c += float((dt * dt) @ pd2)
-        return c if np.isfinite(c) else np.inf
 
-    theta = np.array(theta0, dtype=np.float64)
-    r, J = _residuals1(theta, P, True)
-    cost = cost_of(theta, r)
-    mu = 1e-9
+def _solve_map(
+    prob: _MAPProblem, theta0: np.ndarray, max_iter: int, tol: float
+) -> tuple[np.ndarray, Any, np.ndarray]:
+    """Damped Gauss-Newton (Levenberg-Marquardt with a line search) on one or B problems.
+
+    Each iteration solves the (slightly Levenberg-Marquardt damped) normal equations and
+    backtracks along the step until the Armijo condition holds.  Far from the optimum the
+    Gauss-Newton model misses the curvature of the radial residuals in the directions the
+    prior alone pins (the centre across the patch), so full steps overshoot there; halving
+    them is much cheaper than raising the damping step by step.  A problem stops when an
+    accepted step lowers its cost by less than ``tol`` times the cost (or is predicted to):
+    the cost is ~chi^2 ~ N, so 1e-6 leaves the parameters ~1e-2 standard errors from the
+    optimum; or when the cost is ~0 (exact data).  A batch runs in lockstep, each replicate
+    with its own damping, step length and stop.
+
+    Args:
+        prob: the problem(s).
+        theta0: (9,) or (B, 9) starting parameters (centre mm, S mm^-1).
+        max_iter: iterations (each one Jacobian, plus residuals when backtracking).
+        tol: relative cost decrease that ends the iterations.
+    Returns:
+        theta (9,) or (B, 9), the final cost (float or (B,)) and residuals ((N,) or (B, N) mm).
+    """
+    ops = prob.ops
+    floor = 1e-26 * ops.maximum(prob.w.sum(axis=-1), 1.0)
+    theta = theta0.copy()
+    cost, r, J = prob.evaluate(theta, True)
+    mu = ops.full(1e-9, theta)
+    active = ops.full(True, theta)
     for _ in range(max_iter):
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = r @ Jw
-        diag = H.reshape(-1)[::10]  # a view of the diagonal (H is C-contiguous)
-        if prior:
-            diag += pd2
-            g += pd2 * (theta - theta_p)
-        diag *= 1.0 + mu
-        step = _spd_solve(H, -g)
-        pred = -0.5 * float(g @ step)
-        final = pred <= tol * cost
-        cand = theta + step
-        r_c, J_c = _residuals1(cand, P, not final)
-        cost_c = cost_of(cand, r_c)
-        best_t, best_c, best_r = (1.0, cost_c, r_c) if cost_c < cost else (0.0, cost, r)
-        if not cost - cost_c >= 0.5 * pred:  # Armijo, c = 1/4 of -g.step
-            t = 1.0
-            for _ in range(5):
-                t *= 0.5
-                r_t, _ = _residuals1(theta + t * step, P, False)
-                c_t = cost_of(theta + t * step, r_t)
-                if c_t < best_c:
-                    best_t, best_c, best_r = t, c_t, r_t
-                if cost - c_t >= 0.5 * t * pred:
-                    break
+        step, pred = prob.gauss_newton_step(theta, r, J, mu)
+        step = ops.select(ops.rows(active), step, 0.0)
+        # When even the full step is predicted to gain less than the tolerance it is the last
+        # one and its Jacobian is not needed.
+        final = active & (pred <= tol * cost)
+        need_jac = ops.any(active & ops.not_(final))
+        cost_c, r_c, J_c = prob.evaluate(theta + step, need_jac)
+        best_t, best_c, r = _line_search(prob, theta, step, pred, (cost, r), (cost_c, r_c), active)
         moved = best_t > 0
         decrease = cost - best_c
-        if moved:
-            theta = theta + best_t * step
-        cost, r = best_c, best_r
-        mu = max(mu * 0.2, 1e-12) if moved else mu * 100.0
-        if (moved and (final or decrease <= tol * cost)) or cost <= floor or mu > 1e6:
+        theta = ops.select(ops.rows(moved), theta + ops.rows(best_t) * step, theta)
+        cost = best_c
+        mu = ops.select(moved, ops.maximum(mu * 0.2, 1e-12), mu * 100.0)
+        active &= ops.not_(
+            (moved & (final | (decrease <= tol * cost))) | (cost <= floor) | (mu > 1e6)
+        )
+        if not ops.any(active):
             break
-        if best_t == 1.0 and J_c is not None:
+        # Inactive replicates have a zero step, so the candidate's Jacobian is theirs too.
+        if need_jac and ops.all_active(best_t == 1.0, active):
             J = J_c
-        elif moved:
-            r, J = _residuals1(theta, P, True)
+        elif ops.any(moved):
+            _, r, J = prob.evaluate(theta, True)
     return theta, cost, r
 
 
@@ -741,16 +900,7 @@ def _lm(
     max_iter: int = 30,
     tol: float = 1e-6,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Batched damped Gauss-Newton on ``sum w r^2 + lam (theta-theta_p)^T diag(d2) (...)``.
-
-    Each iteration solves the (slightly Levenberg-Marquardt damped) normal equations and
-    backtracks along the step until the Armijo condition holds.  Far from the optimum the
-    Gauss-Newton model misses the curvature of the radial residuals in the directions the
-    prior alone pins (the centre across the patch), so full steps overshoot there; halving
-    them is much cheaper than raising the damping step by step.  A replicate stops when an
-    accepted step lowers its cost by less than ``tol`` times the cost (or is predicted to):
-    the cost is ~chi^2 ~ N, so 1e-6 leaves the parameters ~1e-2 standard errors from the
-    optimum; or when the cost is ~0 (exact data).
+    """Batched MAP refinement of ``sum w r^2 + lam (theta-theta_p)^T diag(d2) (...)``.
 
     Args:
         theta0: (B, 9) starting parameters (centre mm, S mm^-1).
@@ -758,84 +908,16 @@ def _lm(
         w: (B, N) weights, mm^-2.
         theta_p, d2: prior mean (9,) and precision scale (9,) from ``_prior_terms``.
         lam: prior gain, mm^-2 (0: no prior).
-        max_iter: iterations (each one Jacobian, plus residuals when backtracking).
-        tol: relative cost decrease that ends the iterations.
+        max_iter, tol: as in ``_solve_map``.
     Returns:
         theta (B, 9) and the final costs (B,).
     """
-    B = theta0.shape[0]
-    prior = lam > 0 and theta_p is not None
-    pd2 = lam * d2 if prior else np.zeros(9)
-    if B == 1 and P.ndim == 2:
-        th, c, _ = _lm1(
-            theta0[0], P, w[0], theta_p if prior else None, pd2 if prior else None, max_iter, tol
-        )
-        return th[None, :], np.array([c])
-    Hp = np.diag(pd2)
-    floor = 1e-26 * np.maximum(w.sum(axis=1), 1.0)
-
-    def cost_of(th: np.ndarray, r: np.ndarray) -> np.ndarray:
-        cst = np.einsum("bn,bn->b", w * r, r)
-        if prior:
-            dt = th - theta_p
-            cst += (dt * dt) @ pd2
-        cst[~np.isfinite(cst)] = np.inf
-        return cst
-
-    theta = theta0.copy()
-    r, J = _residuals(theta, P, True)
-    cost = cost_of(theta, r)
-    mu = np.full(B, 1e-9)
-    active = np.ones(B, dtype=bool)
-    idx = np.arange(9)
-    for _ in range(max_iter):
-        Jw = J * w[..., None]
-        H = np.swapaxes(Jw, 1, 2) @ J
-        g = (r[:, None, :] @ Jw)[:, 0, :]
-        if prior:
-            H += Hp
-            g += pd2 * (theta - theta_p)
-        H[:, idx, idx] *= 1.0 + mu[:, None]  # Marquardt's scaling by diag(H)
-        try:
-            step = np.linalg.solve(H, -g[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            step = np.zeros_like(theta)
-        step[~active] = 0.0
-        pred = -0.5 * np.einsum("bi,bi->b", g, step)  # model decrease of the full step
-        # When even the full step is predicted to gain less than the tolerance it is the last
-        # one and its Jacobian is not needed.
-        final = active & (pred <= tol * cost)
-        need_jac = bool(np.any(active & ~final))
-        cand = theta + step
-        r_c, J_c = _residuals(cand, P, need_jac)
-        cost_c = cost_of(cand, r_c)
-        best_t = np.where(active & (cost_c < cost), 1.0, 0.0)
-        best_c = np.where(best_t > 0, cost_c, cost)
-        todo = active & ~(cost - cost_c >= 0.5 * pred)  # Armijo, c = 1/4 of -g.step
-        t = 1.0
-        for _ in range(5):
-            if not todo.any():
-                break
-            t *= 0.5
-            r_t, _ = _residuals(theta + t * step, P, False)
-            c_t = cost_of(theta + t * step, r_t)
-            ok = todo & (c_t < best_c)
-            best_c = np.where(ok, c_t, best_c)
-            best_t = np.where(ok, t, best_t)
-            todo &= ~(cost - c_t >= 0.5 * t * pred)
-        moved = best_t > 0
-        decrease = cost - best_c
-        theta = theta + best_t[:, None] * step
-        cost = best_c
-        mu = np.where(moved, np.maximum(mu * 0.2, 1e-12), mu * 100.0)
-        active &= ~((moved & (final | (decrease <= tol * cost))) | (cost <= floor) | (mu > 1e6))
-        if not active.any():
-            break
-        # Inactive replicates have a zero step, so the candidate's Jacobian is theirs too.
-        if need_jac and np.all(best_t[active] == 1.0):
-            r, J = r_c, J_c
-        else:
-            r, J = _residuals(theta, P, True)
+    prior = lam > 0 and theta_p is not None and d2 is not None
+    theta_p, pd2 = (theta_p, lam * d2) if prior else (None, None)
+    if theta0.shape[0] == 1 and P.ndim == 2:  # one problem: the scalar bookkeeping
+        th, cost, _ = _solve_map(_MAPProblem(P, w[0], theta_p, pd2), theta0[0], max_iter, tol)
+        return th[None, :], np.array([cost])
+    theta, cost, _ = _solve_map(_MAPProblem(P, w, theta_p, pd2), theta0, max_iter, tol)
     return theta, cost
 
 
@@ -1063,7 +1145,7 @@ def fit_ellipsoid(
     if prior:
         theta_p, d2 = _prior_terms(c0, r0)
         pd2 = lam_f * d2
-    theta, cost, r = _lm1(theta0, P, w, theta_p, pd2, max_iter=30, tol=1e-6)
+    theta, cost, r = _solve_map(_MAPProblem(P, w, theta_p, pd2), theta0, 30, 1e-6)
     if not np.isfinite(cost):
         raise GeometryError("geometric refinement diverged (non-finite cost)")
     return _check_result(Ellipsoid.from_theta(theta), P, w, r)
