@@ -25,7 +25,7 @@ import numpy as np
 
 import retnav
 from retnav.data.config import CollectConfig
-from retnav.data.mcap_io import RecordingWriter, read_metadata
+from retnav.data.mcap_io import RecordingWriter, frame_state, read_metadata
 from retnav.errors import DataError, SimulationError
 from retnav.sim.config import WorldConfig
 
@@ -117,21 +117,21 @@ def _encode(frame_rgb: np.ndarray, cfg: CollectConfig) -> bytes:
     return buf.tobytes()
 
 
-def record_shard(
-    world_cfg: WorldConfig, cfg: CollectConfig, path: str, digest: str, progress: Any = None
-) -> dict[str, Any]:
-    """Record one eye's trajectories into ``path``; returns counts and timing.
+def shard_metadata(
+    world: Any, world_cfg: WorldConfig, cfg: CollectConfig, digest: str
+) -> dict[str, dict[str, Any]]:
+    """The MCAP metadata of one eye's shard: provenance, the eye's truth and the camera.
 
-    ``progress``: optional queue receiving (path, trajectories_done, frames_done).
+    Args:
+        world: the shard's ``World``; world_cfg, cfg: its configs; digest: ``config_hash``.
+    Returns:
+        name -> record: "retnav" (version, config hash, eye, fps, image format), "eye"
+        (semi-axes, centre, incision and light in mm, robot frame; rotation), "camera"
+        (K px, OpenCV distortion, size px, centre mm; frame convention), "collect" (config).
     """
-    from retnav.sim.world import World
-
-    t_start = time.perf_counter()
-    world = World(world_cfg)
     eye = world.eye
-    rng = np.random.default_rng(np.random.SeedSequence([world_cfg.eye.seed, 0xC011EC7]))
     K, dist = world.camera.opencv_model()
-    meta = {
+    return {
         "retnav": {
             "package_version": retnav.__version__,
             "schema_version": 1,
@@ -159,68 +159,105 @@ def record_shard(
         },
         "collect": {"config": json.dumps(content_config(cfg))},
     }
-    writer = RecordingWriter(path, meta)
+
+
+def record_trajectory(
+    writer: RecordingWriter,
+    world: Any,
+    cfg: CollectConfig,
+    traj: int,
+    plan: PlannedTrajectory,
+    minutes: float,
+    clock_ns: int,
+) -> tuple[int, int]:
+    """Drive the tip along ``plan`` and record its start event, frames and end event.
+
+    Args:
+        writer: the shard's open writer; world: its ``World``; cfg: the collect config.
+        traj: the trajectory's index in the shard.
+        plan: the straight line to follow (robot frame, mm).
+        minutes: minutes since the eye's preparation (the tissue's clouding).
+        clock_ns: ns from the shard's start at the first frame.
+    Returns:
+        the number of frames and the end event's time, ns from the shard's start.
+    """
+    pts = plan.positions(cfg.fps)
     dt = 1.0 / cfg.fps
+    world.reset(world.rcm_state(pts[0]))
+    writer.write_event(
+        clock_ns,
+        {
+            "traj": traj,
+            "event": "start",
+            "goal_p": plan.goal,
+            "goal_px": plan.goal_px,
+            "speed_mm_s": plan.speed,
+            "hover_mm": plan.hover,
+            "n_frames": len(pts),
+            "minutes_since_preparation": minutes,
+        },
+    )
+    for k, p in enumerate(pts):
+        info = world.set_tip(p, dt=dt)
+        t_ns = clock_ns + int(round(k * dt * 1e9))
+        frame = world.render(noise=True, minutes=minutes)
+        s = world.state
+        state = frame_state(
+            traj=traj,
+            frame=k,
+            t=k * dt,
+            tip_p=s.p,
+            tip_R=s.R,
+            encoder_p=info.encoder_p,
+            offset=world.offset,
+            tip_px=world.project(s.p),
+            force_xy_mN=info.force_xy,
+            force_mN=info.force_max_mN,
+            clearance_mm=info.clearance_mm,
+            contact=info.contact,
+        )
+        writer.write_frame(t_ns, _encode(frame, cfg), cfg.image_format, state, s.R, info.encoder_R)
+    end_ns = clock_ns + int(round((len(pts) - 1) * dt * 1e9))
+    writer.write_event(
+        end_ns,
+        {
+            "traj": traj,
+            "event": "end",
+            "n_frames": len(pts),
+            "goal_p": plan.goal,
+            "goal_px": plan.goal_px,
+        },
+    )
+    return len(pts), end_ns
+
+
+def record_shard(
+    world_cfg: WorldConfig, cfg: CollectConfig, path: str, digest: str, progress: Any = None
+) -> dict[str, Any]:
+    """Record one eye's trajectories into ``path``; returns counts and timing.
+
+    ``progress``: optional queue receiving (path, trajectories_done, frames_done).
+    """
+    from retnav.sim.world import World
+
+    t_start = time.perf_counter()
+    world = World(world_cfg)
+    rng = np.random.default_rng(np.random.SeedSequence([world_cfg.eye.seed, 0xC011EC7]))
+    writer = RecordingWriter(path, shard_metadata(world, world_cfg, cfg, digest))
     clock_ns = 0
     n_frames = 0
     try:
+        K, dist = world.camera.opencv_model()
         writer.write_calibration(0, K, dist, world.camera.width, world.camera.height)
         base_minutes = world_cfg.eye.optics.minutes_since_preparation
         for traj in range(cfg.trajectories_per_eye):
             plan = plan_trajectory(world, cfg, rng)
-            pts = plan.positions(cfg.fps)
             minutes = base_minutes + traj * cfg.lab_minutes_per_trajectory
-            world.reset(world.rcm_state(pts[0]))
-            writer.write_event(
-                clock_ns,
-                {
-                    "traj": traj,
-                    "event": "start",
-                    "goal_p": plan.goal,
-                    "goal_px": plan.goal_px,
-                    "speed_mm_s": plan.speed,
-                    "hover_mm": plan.hover,
-                    "n_frames": len(pts),
-                    "minutes_since_preparation": minutes,
-                },
-            )
-            for k, p in enumerate(pts):
-                info = world.set_tip(p, dt=dt)
-                t_ns = clock_ns + int(round(k * dt * 1e9))
-                frame = world.render(noise=True, minutes=minutes)
-                s = world.state
-                state = {
-                    "traj": traj,
-                    "frame": k,
-                    "t": k * dt,
-                    "tip_p": s.p,
-                    "tip_R": s.R,
-                    "encoder_p": info.encoder_p,
-                    "offset": world.offset,
-                    "tip_px": world.project(s.p),
-                    "force_xy_mN": info.force_xy,
-                    "force_mN": info.force_max_mN,
-                    "clearance_mm": info.clearance_mm,
-                    "contact": info.contact,
-                }
-                writer.write_frame(
-                    t_ns, _encode(frame, cfg), cfg.image_format, state, s.R, info.encoder_R
-                )
-            n_frames += len(pts)
-            end_ns = clock_ns + int(round((len(pts) - 1) * dt * 1e9))
-            writer.write_event(
-                end_ns,
-                {
-                    "traj": traj,
-                    "event": "end",
-                    "n_frames": len(pts),
-                    "goal_p": plan.goal,
-                    "goal_px": plan.goal_px,
-                },
-            )
-            clock_ns = end_ns + 1_000_000_000
+            n, end_ns = record_trajectory(writer, world, cfg, traj, plan, minutes, clock_ns)
+            n_frames += n
+            clock_ns = end_ns + 1_000_000_000  # a second between trajectories
             if progress is not None:
-                progress.put((path, 1, len(pts)))
+                progress.put((path, 1, n))
         writer.close({"n_trajectories": cfg.trajectories_per_eye, "n_frames": n_frames})
     except BaseException:
         writer.abort()

@@ -71,6 +71,62 @@ _TRAJ_SCHEMA = {
 }
 
 
+def frame_state(
+    *,
+    traj: int,
+    frame: int,
+    t: float,
+    tip_p: np.ndarray,
+    tip_R: np.ndarray,
+    encoder_p: np.ndarray,
+    offset: np.ndarray,
+    tip_px: np.ndarray,
+    force_xy_mN: np.ndarray,
+    force_mN: float,
+    clearance_mm: float,
+    contact: bool,
+    **extra: Any,
+) -> dict[str, Any]:
+    """The /state message of one frame (the ``_STATE_SCHEMA`` fields, in its order).
+
+    Collection and the navigation rollouts write the same fields through this one function,
+    so that a recording reads the same whichever wrote it.  Values are kept as given (numpy
+    arrays become lists when the message is serialised).
+
+    Args:
+        traj: trajectory (collection) or trial (navigation) index.
+        frame: frame index within it.
+        t: s, since the trajectory's start (collection) or the world's clock (navigation).
+        tip_p: (3,) mm, true tool-tip position, robot frame.
+        tip_R: (3, 3) true tool orientation, robot frame (serialised row-major).
+        encoder_p: (3,) mm, the encoders' (noisy) tip position, robot frame.
+        offset: (3,) mm, eye (stage) offset, robot frame.
+        tip_px: (2,) px, the true tip's image projection (u, v).
+        force_xy_mN: (2,) mN, the (noisy) scleral force reading along tool x and y.
+        force_mN: mN, the largest true scleral force over the control period.
+        clearance_mm: mm, the tip's clearance above the retina.
+        contact: whether the tip touched the retina during the period.
+        **extra: further fields appended after these (the rollouts' goal and plan).
+    Returns:
+        The state dict, ready for :meth:`RecordingWriter.write_frame`.
+    """
+    return {
+        "traj": traj,
+        "frame": frame,
+        "t": t,
+        "tip_p": tip_p,
+        "tip_R": tip_R,
+        "encoder_p": encoder_p,
+        "offset": offset,
+        "tip_px": tip_px,
+        "force_xy_mN": force_xy_mN,
+        "force_mN": force_mN,
+        "clearance_mm": clearance_mm,
+        "contact": contact,
+        **extra,
+    }
+
+
 def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
     """Rotation matrix (3, 3) -> unit quaternion (x, y, z, w)."""
     m = np.asarray(R, float)
@@ -179,7 +235,8 @@ class RecordingWriter:
     ) -> None:
         """One frame: compressed image bytes (``fmt`` 'jpeg'|'png'), poses, transforms, state.
 
-        ``state`` must hold the keys of the /state schema (tip_p, encoder_p, offset, ...).
+        ``state``: the frame's /state message, built by :func:`frame_state`; ``tip_R`` and
+        ``encoder_R`` (3, 3): the true and the encoders' tool orientation, robot frame.
         """
         img = self._cls["image"]()
         img.timestamp.FromNanoseconds(t_ns)

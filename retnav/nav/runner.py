@@ -384,6 +384,8 @@ class TrialRecorder:
               pred_goal: np.ndarray, cmd: Any, true_goal: np.ndarray) -> None:
         import cv2
 
+        from retnav.data.mcap_io import frame_state
+
         t_ns = int(round(w.t * 1e9))
         if self.n == 0:
             cam = w.camera
@@ -395,17 +397,17 @@ class TrialRecorder:
                                [cv2.IMWRITE_JPEG_QUALITY, 90])
         enc_p, enc_R = w.robot.encoders()
         hist = w.log.history[-1] if w.log.history else None
-        state = {
-            "traj": self.trial, "frame": k, "t": w.t, "tip_p": w.state.p, "tip_R": w.state.R,
-            "encoder_p": enc_p, "offset": w.offset, "tip_px": w.project(w.state.p[None])[0],
-            "force_xy_mN": hist.force_xy if hist else np.zeros(2),
-            "force_mN": hist.force_max_mN if hist else 0.0,
-            "clearance_mm": float(w.clearance(w.state.p[None])[0]),
-            "contact": bool(hist.contact) if hist else False,
-            "goal_px": goal_px, "predicted_goal_p": pred_goal, "true_goal_p": true_goal,
-            "plan": cmd.plan[:: max(1, len(cmd.plan) // 12)] if len(cmd.plan) else [],
-            "status": cmd.status,
-        }
+        state = frame_state(
+            traj=self.trial, frame=k, t=w.t, tip_p=w.state.p, tip_R=w.state.R,
+            encoder_p=enc_p, offset=w.offset, tip_px=w.project(w.state.p[None])[0],
+            force_xy_mN=hist.force_xy if hist else np.zeros(2),
+            force_mN=hist.force_max_mN if hist else 0.0,
+            clearance_mm=float(w.clearance(w.state.p[None])[0]),
+            contact=bool(hist.contact) if hist else False,
+            goal_px=goal_px, predicted_goal_p=pred_goal, true_goal_p=true_goal,
+            plan=cmd.plan[:: max(1, len(cmd.plan) // 12)] if len(cmd.plan) else [],
+            status=cmd.status,
+        )
         self.writer.write_frame(t_ns, buf.tobytes(), "jpeg", state, w.state.R, enc_R)
         self._t_ns = t_ns
         self.n += 1
