@@ -277,6 +277,20 @@ class Ellipsoid:
         """(N,) bool: points strictly inside (``level < 1``)."""
         return self.level(points) < 1.0
 
+    def _rays(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Offsets ``e = p - c`` (N, 3) mm of points (N, 3) or (3,) mm, ``F = |L^T e|^2`` (N,)
+        (the level, > 0), and whether a single point was given.  Raises at the centre."""
+        p, single = self._points(points)
+        e = p - self.center
+        w = e @ self.L
+        F = np.einsum("ij,ij->i", w, w)
+        if np.any(F <= 0):
+            raise GeometryError(
+                f"points {p[F <= 0][:3].tolist()} coincide with the centre "
+                f"{self.center.tolist()}: the radial direction is undefined"
+            )
+        return e, F, single
+
     def radial_length(self, points: np.ndarray) -> np.ndarray:
         """The paper's ``l(t)``: distance from the centre to the surface along the ray
         through each point.
@@ -288,15 +302,7 @@ class Ellipsoid:
         Raises:
             GeometryError: a point at the centre (the ray is undefined).
         """
-        p, single = self._points(points)
-        e = p - self.center
-        w = e @ self.L
-        F = np.einsum("ij,ij->i", w, w)
-        if np.any(F <= 0):
-            raise GeometryError(
-                f"points {p[F <= 0][:3].tolist()} coincide with the centre "
-                f"{self.center.tolist()}: the radial direction is undefined"
-            )
+        e, F, single = self._rays(points)
         out = np.linalg.norm(e, axis=1) / np.sqrt(F)
         return out[0] if single else out
 
@@ -308,15 +314,7 @@ class Ellipsoid:
         Returns:
             (N, 3) or (3,) mm, on the surface, on the ray from the centre through each point.
         """
-        p, single = self._points(points)
-        e = p - self.center
-        w = e @ self.L
-        F = np.einsum("ij,ij->i", w, w)
-        if np.any(F <= 0):
-            raise GeometryError(
-                f"points {p[F <= 0][:3].tolist()} coincide with the centre "
-                f"{self.center.tolist()}: the radial direction is undefined"
-            )
+        e, F, single = self._rays(points)
         out = self.center + e / np.sqrt(F)[:, None]
         return out[0] if single else out
 
