@@ -5,6 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 ARCH := $(shell uname -m)
+# Threads per training in the CPU recipe: all cores alone, one each under make -j2.
+RECIPE_THREADS ?= $(if $(filter -j%,$(MAKEFLAGS))$(findstring j,$(firstword $(MAKEFLAGS))),1,$(shell nproc))
 
 ifeq ($(ARCH),x86_64)
 CONSTRAINTS := -c constraints.txt
@@ -12,7 +14,8 @@ else
 CONSTRAINTS :=
 endif
 
-.PHONY: demo test test-all lint bench clean install cpu-recipe table1
+.PHONY: demo test test-all lint bench clean install cpu-recipe cpu-recipe-open-sky \
+	cpu-recipe-intact table1
 
 install: $(STAMP)
 
@@ -38,11 +41,31 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all
 
-# The CPU recipe (README): record 8 open-sky eyes x 120 trajectories, train, export, evaluate.
-cpu-recipe: $(STAMP)
-	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=8 \
-		collect.trajectories_per_eye=120 output_dir=data/cpu_small stage=all
-	$(VENV)/bin/retnav-train +experiment=cpu_small
+# The CPU recipe (README): per eye kind, record 12 eyes x 100 trajectories (light pipe pose
+# drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
+# build the fovea cache, train the fovea network for 55 min, export and evaluate.
+# `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
+REC := data/cpu_small/rec
+PREP := prepare.input=fovea prepare.image_size=96 prepare.far_stride=2 prepare.progress=false
+cpu-recipe: cpu-recipe-open-sky cpu-recipe-intact
+
+cpu-recipe-open-sky: $(STAMP)
+	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=12 \
+		collect.trajectories_per_eye=100 output_dir=$(REC)
+	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=100 collect.num_eyes=1 \
+		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[45.0,55.0]' output_dir=$(REC)
+	$(VENV)/bin/retnav-prepare input_dir=$(REC)/open_sky \
+		output_dir=data/cpu_small/cache/open_sky $(PREP)
+	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small
+
+cpu-recipe-intact: $(STAMP)
+	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=12 \
+		collect.trajectories_per_eye=100 output_dir=$(REC)
+	$(VENV)/bin/retnav-collect eye=intact eye.seed=100 collect.num_eyes=1 \
+		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[225.0,235.0]' output_dir=$(REC)
+	$(VENV)/bin/retnav-prepare input_dir=$(REC)/intact \
+		output_dir=data/cpu_small/cache/intact $(PREP)
+	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small_intact
 
 # The paper's Table I and force studies in simulation (oracle by default; ARTIFACT=... for a net).
 table1: $(STAMP)

@@ -1,29 +1,38 @@
 # @package _global_
-# The CPU recipe: trains on a 2-core machine in <= 45 min (README, "CPU recipe").
-#   make cpu-recipe      # = the three commands below
-#   retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=8 collect.trajectories_per_eye=120 \
-#       output_dir=data/cpu_small stage=all
+# The CPU recipe, open-sky eyes (README, "CPU recipe"): the goal-centred fovea network.
+#   make cpu-recipe      # collects, prepares, trains and evaluates both eye kinds
 #   retnav-train +experiment=cpu_small
-#   (evaluation runs at the end of training; report in data/runs/cpu_small/eval/report.md)
-# Eye 7 is held out entirely, to measure generalisation to an unseen eye.
+# Eyes 0-11 train (75/25 split by trajectory); eye 100 is held out entirely, recorded with
+# its light pipe outside the training range of azimuths (Makefile). The learning rate warms
+# up and anneals over the wall-clock budget (model.schedule=time_cosine), so the run ends
+# annealed however fast this machine is today.
 defaults:
-  - override /model: resnet18
+  - override /model: resnet18_fovea
   - override /trainer: cpu
   - override /data: open_sky
 output_dir: data/runs/cpu_small
 data:
   cache_dir: data/cpu_small/cache/open_sky
   batch_size: 64
-  holdout_eyes: [7]
+  holdout_eyes: [100]
+  augment:
+    brightness: 0.06
+    contrast: 0.15
+    noise_std: 2.0
+    color: 0.06
+    gamma: 0.15
 model:
-  input_size: 128
+  input_size: 96
   lr: 0.002
-  schedule: onecycle
-  warmup_frac: 0.1
-  label_sigma_bins: 3.0    # Gaussian soft targets (0.06 mm): ordinal structure, much faster to learn
+  schedule: time_cosine
+  warmup_frac: 0.04
+  min_lr_frac: 0.01
+  label_sigma_bins: 2.0    # Gaussian soft targets (0.04 mm): ordinal structure, faster to learn
 trainer:
-  max_epochs: 3
-  precision: bf16-mixed    # AMX/AVX-512 bf16 on this CPU: ~3x fp32 with channels_last
+  max_epochs: 1000         # the time budget ends the run
+  precision: bf16-mixed    # AMX/AVX-512 bf16 on this CPU, with channels_last
   log_every_n_steps: 25
-max_time_min: 38
-eval_max_samples: 2000
+  limit_val_batches: 40    # 2,560 validation samples per epoch; the full evaluation follows
+  num_sanity_val_steps: 0
+max_time_min: 55
+eval_max_samples: 6000

@@ -20,7 +20,7 @@ from retnav.errors import ConfigError
 ARCHS = ("resnet18",)
 FUSIONS = ("early", "late", "fovea")
 MASKS = ("gaussian", "binary")
-SCHEDULES = ("cosine", "onecycle", "constant")
+SCHEDULES = ("cosine", "onecycle", "constant", "time_cosine")
 DECODES = ("expectation", "argmax")
 PRECISIONS = (
     "32-true", "32", "16-mixed", "16", "bf16-mixed", "bf16", "64-true", "64",
@@ -102,7 +102,9 @@ class ModelConfig:
             of that many bins' sigma centred on the continuous label d.
         lr: peak learning rate of AdamW.
         weight_decay: AdamW decoupled weight decay (not applied to norms and biases).
-        schedule: ``"cosine"`` (linear warm-up then cosine), ``"onecycle"`` or ``"constant"``.
+        schedule: ``"cosine"`` (linear warm-up then cosine), ``"onecycle"``, ``"constant"``, or
+            ``"time_cosine"``: warm-up and cosine over the wall-clock budget ``max_time_min``
+            of the training (:mod:`retnav.model.schedule`), for recipes measured in minutes.
         warmup_frac: fraction of the optimiser steps spent warming up (cosine and one-cycle).
         min_lr_frac: final learning rate as a fraction of ``lr`` (cosine).
         last_mm: validation metrics ``val/mae_last{last_mm}mm_*`` use rows with |d| < last_mm.

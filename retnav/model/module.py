@@ -258,7 +258,8 @@ class RetNavModule(L.LightningModule):
              {"params": no_decay, "weight_decay": 0.0}],
             lr=self.cfg.lr,
         )
-        if self.cfg.schedule == "constant":
+        if self.cfg.schedule in ("constant", "time_cosine"):
+            # time_cosine: retnav.model.schedule.TimeBudgetLR sets the rate per batch.
             return {"optimizer": opt}
         total = self.trainer.estimated_stepping_batches if self.trainer is not None else None
         if total is None or not math.isfinite(float(total)) or total < 1:

@@ -149,6 +149,14 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
     )
     callbacks: list[Any] = [best_cb, LearningRateMonitor(logging_interval="step")]
+    if app.model.schedule == "time_cosine":
+        from retnav.model.schedule import TimeBudgetLR
+
+        if app.max_time_min is None:
+            raise ConfigError("max_time_min", None, "a time budget in minutes for "
+                              "model.schedule='time_cosine'")
+        callbacks.append(TimeBudgetLR(60.0 * float(app.max_time_min), app.model.warmup_frac,
+                                      app.model.min_lr_frac))
     if app.checkpoint_every_n_steps:
         callbacks.append(ModelCheckpoint(dirpath=ckpt_dir, filename="step", save_top_k=1,
                                          every_n_train_steps=app.checkpoint_every_n_steps,
