@@ -27,6 +27,7 @@ demo: $(STAMP)
 	$(PY) -m retnav.demo
 
 test: $(STAMP)
+	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest
 
 test-all: $(STAMP)
@@ -34,6 +35,7 @@ test-all: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check retnav tests
+	$(VENV)/bin/lint-imports --no-cache
 
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all

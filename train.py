@@ -1,6 +1,6 @@
 """Thin entry point: `python train.py [overrides]` runs `retnav-train`."""
 
-from retnav.model.train import main
+from retnav.cli import train_main as main
 
 if __name__ == "__main__":
     main()

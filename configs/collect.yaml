@@ -12,6 +12,7 @@ defaults:
   - robot: sher
   - drift: none
   - sclera: default
+  - override hydra/job_logging: retnav
   - _self_
 output_dir: data/recordings
 cache_dir: null

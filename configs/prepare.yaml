@@ -1,7 +1,7 @@
 # retnav-prepare: the training cache from a folder of recordings.
 defaults:
   - prepare_schema
-  - override hydra/job_logging: none
+  - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
   - _self_
 input_dir: data/recordings/open_sky

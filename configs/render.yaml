@@ -7,7 +7,7 @@ defaults:
   - robot: sher
   - drift: none
   - sclera: default
-  - override hydra/job_logging: none
+  - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
   - _self_
 tip:

@@ -7,7 +7,7 @@ defaults:
   - model: resnet18
   - trainer: cpu
   - data: open_sky
-  - override hydra/job_logging: none
+  - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
   - _self_
 output_dir: data/runs/train

@@ -1,17 +1,37 @@
-"""Console entry points (see pyproject.toml). Each is a thin Hydra main over ``configs/``."""
+"""Console entry points (see pyproject.toml). Each is a thin Hydra main over ``configs/``;
+``retnav-navigate``'s is :func:`retnav.nav.runner.main`.
+
+Every command prints its JSON summary as the last line of stdout, logs its progress at INFO
+on stderr (``-q`` for warnings only, ``hydra.verbose=true`` for debug) and leaves the
+resolved ``config.yaml`` and ``run.json`` in its output folder (:mod:`retnav.runinfo`).
+"""
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+from typing import Any
 
 import numpy as np
 
-from retnav.configs import CollectApp, PrepareApp, RenderApp, entry_point
+from retnav.configs import entry_point
+from retnav.data.config import CollectApp, PrepareApp
+from retnav.eval.config import EvaluateApp
+from retnav.model.config import TrainApp
+from retnav.pipelines import report_prepare, run_collect, train_export_evaluate
+from retnav.runinfo import write_run_files
+from retnav.sim.config import RenderApp
+
+__all__ = ["collect_main", "evaluate_main", "prepare_main", "render_frame", "render_main",
+           "run_collect", "run_prepare", "train_main"]
+log = logging.getLogger(__name__)
 
 
 def render_frame(app: RenderApp) -> dict:
-    """Render the frame described by ``app`` to ``app.output``; returns the JSON summary."""
+    """Render the frame described by ``app`` to ``app.output``; returns the JSON summary:
+    paths, ``tip_px`` and ``shadow_tip_px`` ([u, v] px, or null when the shadow is off the
+    retina), ``tip_clearance_mm``, ``tip_mm`` (robot frame) and ``tip_shadow_gap_px``."""
     from retnav.sim.render import compose_side_by_side, side_view, write_png
     from retnav.sim.world import World
 
@@ -55,50 +75,10 @@ def render_frame(app: RenderApp) -> dict:
 
 @entry_point("render")
 def render_main(app: RenderApp) -> None:
-    """``retnav-render eye=intact eye.seed=3 tip.clearance_mm=0.5 output=frame.png``."""
-    print(json.dumps(render_frame(app)))
-
-
-def run_collect(app: CollectApp) -> dict:
-    """Record and/or prepare as ``app.stage`` says; returns a JSON-able summary."""
-    from retnav.data.cache import prepare_cache
-    from retnav.data.collect import collect
-
-    out: dict = {"stage": app.stage}
-    kind_dir = os.path.join(app.output_dir, app.eye.kind)
-    if app.stage in ("collect", "all"):
-        shards = collect(app.world_config(), app.collect, app.output_dir, app.eye.seed)
-        out["shards"] = [s["path"] for s in shards]
-        out["skipped"] = [s["path"] for s in shards if s["skipped"]]
-        out["n_frames_recorded"] = int(sum(s["n_frames"] for s in shards))
-        print(
-            f"[collect] {len(shards)} shard(s) in {kind_dir} "
-            f"({len(out['skipped'])} already complete, skipped)"
-        )
-    if app.stage in ("prepare", "all"):
-        manifest = prepare_cache(kind_dir, app.resolved_cache_dir, app.prepare)
-        out["cache"] = os.path.abspath(app.resolved_cache_dir)
-        out["n_samples"] = manifest["n_samples"]
-        out["labels"] = manifest["labels"]
-        out["bad_sources"] = manifest["bad_sources"]
-        _report_prepare(manifest, out["cache"])
-    return out
-
-
-def _report_prepare(manifest: dict, path: str) -> None:
-    lab = manifest["labels"]
-    print(
-        f"[prepare] {manifest['n_samples']} samples from {manifest['n_trajectories']} "
-        f"trajectories of {manifest['n_eyes']} eye(s) -> {path}"
-    )
-    if lab["out_of_range_any"]:
-        print(
-            f"[prepare] {lab['out_of_range_any']} label(s) outside the bins "
-            f"(x {lab['out_of_range_x']}, y {lab['out_of_range_y']}, "
-            f"z {lab['out_of_range_z']}): kept in the cache, excluded from training"
-        )
-    for bad in manifest["bad_sources"]:
-        print(f"[prepare] skipped bad recording: {bad['error']}")
+    """``retnav-render eye=intact eye.seed=3 tip.clearance_mm=0.5 output=frame.png``; the
+    frame's folder also gets ``config.yaml`` and ``run.json`` (of the last render there)."""
+    files = write_run_files(os.path.dirname(os.path.abspath(app.output)), app)
+    print(json.dumps({**render_frame(app), **files}))
 
 
 @entry_point("collect")
@@ -108,19 +88,44 @@ def collect_main(app: CollectApp) -> None:
     print(json.dumps(run_collect(app)))
 
 
+def run_prepare(app: PrepareApp) -> dict[str, Any]:
+    """Build the cache ``app.output_dir`` from ``app.input_dir``; then ``config.yaml`` and
+    ``run.json`` go into the cache folder (the build replaces the folder as a whole).
+
+    Returns:
+        the cache path, its sample count and the recordings that could not be read.
+    """
+    import time
+
+    from retnav.data.cache import prepare_cache
+
+    started = time.time()
+    manifest = prepare_cache(app.input_dir, app.output_dir, app.prepare)
+    path = os.path.abspath(app.output_dir)
+    report_prepare(manifest, path)
+    files = write_run_files(path, app, started_unix=started)
+    return {"cache": path, "n_samples": manifest["n_samples"],
+            "bad_sources": manifest["bad_sources"], **files}
+
+
 @entry_point("prepare")
 def prepare_main(app: PrepareApp) -> None:
     """``retnav-prepare input_dir=DIR output_dir=CACHE [prepare.image_size=128]``."""
-    from retnav.data.cache import prepare_cache
+    print(json.dumps(run_prepare(app)))
 
-    manifest = prepare_cache(app.input_dir, app.output_dir, app.prepare)
-    _report_prepare(manifest, os.path.abspath(app.output_dir))
-    print(
-        json.dumps(
-            {
-                "cache": os.path.abspath(app.output_dir),
-                "n_samples": manifest["n_samples"],
-                "bad_sources": manifest["bad_sources"],
-            }
-        )
-    )
+
+@entry_point("train")
+def train_main(app: TrainApp) -> None:
+    """``retnav-train [overrides]``: train, export and evaluate (:mod:`retnav.model.train`)."""
+    summary = train_export_evaluate(app)
+    if summary:
+        print(json.dumps(summary))
+
+
+@entry_point("evaluate")
+def evaluate_main(app: EvaluateApp) -> None:
+    """``retnav-evaluate artifact=A [cache_dir=C] [output_dir=O] [write_sidecar=...]``."""
+    from retnav.eval.evaluate import run_evaluate
+
+    print(json.dumps(run_evaluate(app)))
+

@@ -1,123 +1,57 @@
 """Hydra wiring: the dataclass schemas behind ``configs/`` and how entry points load them.
 
 Each config group in ``configs/`` (eye, camera, robot, drift, sclera, ...) starts from a
-schema stored here in Hydra's ConfigStore (``<group>_schema``), so a typo or a wrong type is
+schema stored in Hydra's ConfigStore (``<group>_schema``), so a typo or a wrong type is
 caught by Hydra, and every value is then checked once by the dataclasses' ``validate()``.
+
+The schemas live in leaf modules beside the stage they configure (``sim/config.py``,
+``data/config.py``, ``model/config.py``, ``eval/config.py``, ``tracking/config.py``,
+``nav/config.py``); none imports stage code, and this module imports all of them at module
+level and registers them unconditionally, so a broken schema fails at import, by name.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from retnav.data.config import CollectConfig, PrepareConfig
-from retnav.errors import ConfigError, RetnavError
+from retnav import runinfo
+from retnav.data.config import CollectApp, DataConfig, PrepareApp
+from retnav.errors import RetnavError
+from retnav.eval.config import EvaluateApp
+from retnav.model.config import TrainApp
+from retnav.model.config import register_configs as register_model
 from retnav.sim.config import (
     CameraConfig,
     DriftConfig,
     EyeConfig,
+    RenderApp,
     RobotConfig,
     ScleraConfig,
-    WorldConfig,
+    TipPlacement,
+    WorldApp,
 )
+from retnav.tracking.config import FlowConfig
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
 
+# Last, because retnav/nav/config.py still imports WorldApp from this module (bound above);
+# once it imports it from retnav.sim.config this can join the sorted block above.
+from retnav.nav import config as nav_config  # noqa: E402
 
-@dataclass
-class TipPlacement:
-    """Where ``retnav-render`` puts the tip: ``clearance_mm`` above the retina at (x, y) mm."""
+__all__ = [
+    "CONFIG_DIR", "CollectApp", "EvaluateApp", "FlowConfig", "PrepareApp", "RenderApp",
+    "TipPlacement", "TrainApp", "WorldApp", "entry_point", "load", "register", "to_object",
+]
 
-    clearance_mm: float = 0.5
-    x_mm: float = 0.0
-    y_mm: float = 0.0
-
-    def validate(self, prefix: str = "tip.") -> None:
-        c = self.clearance_mm
-        if not isinstance(c, int | float) or not -1.0 <= c <= 10.0:
-            raise ConfigError(f"{prefix}clearance_mm", c, "a number of mm in [-1, 10]")
-        for name in ("x_mm", "y_mm"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or abs(v) > 6.0:
-                raise ConfigError(f"{prefix}{name}", v, "a number of mm in [-6, 6]")
-
-
-@dataclass
-class WorldApp:
-    """The world's groups, shared by every entry point's top-level config."""
-
-    eye: EyeConfig = field(default_factory=EyeConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    drift: DriftConfig = field(default_factory=DriftConfig)
-    sclera: ScleraConfig = field(default_factory=ScleraConfig)
-
-    def world_config(self) -> WorldConfig:
-        return WorldConfig(self.eye, self.camera, self.robot, self.drift, self.sclera).validate()
-
-
-@dataclass
-class RenderApp(WorldApp):
-    """``retnav-render``: one frame (and a side view) written to ``output``."""
-
-    tip: TipPlacement = field(default_factory=TipPlacement)
-    output: str = "frame.png"
-    side_view: bool = True
-    noise: bool = True
-
-    def validate(self) -> RenderApp:
-        self.world_config()
-        self.tip.validate()
-        if not str(self.output).lower().endswith(".png"):
-            raise ConfigError("output", self.output, "a path ending in .png")
-        return self
-
-
-@dataclass
-class CollectApp(WorldApp):
-    """``retnav-collect``: record shards (``stage=collect``), build the cache (``prepare``), or
-    both (``all``). Shards go to ``output_dir/<eye kind>/eye_<seed>.mcap``; the cache to
-    ``cache_dir`` (default ``output_dir/cache/<eye kind>``)."""
-
-    collect: CollectConfig = field(default_factory=CollectConfig)
-    prepare: PrepareConfig = field(default_factory=PrepareConfig)
-    output_dir: str = "data/recordings"
-    cache_dir: str | None = None
-    stage: str = "collect"
-
-    def validate(self) -> CollectApp:
-        self.world_config()
-        self.collect.validate()
-        self.prepare.validate()
-        if self.stage not in ("collect", "prepare", "all"):
-            raise ConfigError("stage", self.stage, "one of collect, prepare, all")
-        if not self.output_dir:
-            raise ConfigError("output_dir", self.output_dir, "a folder path")
-        return self
-
-    @property
-    def resolved_cache_dir(self) -> str:
-        return self.cache_dir or str(Path(self.output_dir) / "cache" / self.eye.kind)
-
-
-@dataclass
-class PrepareApp:
-    """``retnav-prepare input_dir=DIR output_dir=CACHE``: the training cache alone."""
-
-    input_dir: str = "data/recordings/open_sky"
-    output_dir: str = "data/cache/open_sky"
-    prepare: PrepareConfig = field(default_factory=PrepareConfig)
-
-    def validate(self) -> PrepareApp:
-        self.prepare.validate()
-        return self
+QUIET_FLAGS = ("-q", "--quiet")
 
 
 def register() -> ConfigStore:
@@ -131,21 +65,11 @@ def register() -> ConfigStore:
     cs.store(name="render_schema", node=RenderApp)
     cs.store(name="collect_schema", node=CollectApp)
     cs.store(name="prepare_schema", node=PrepareApp)
-    from retnav.data.config import DataConfig
-    from retnav.eval.evaluate import EvaluateApp
-    from retnav.model.config import register_configs
-    from retnav.model.train import TrainApp
-
-    register_configs(cs)
+    register_model(cs)
     cs.store(group="data", name="data_schema", node=DataConfig)
     cs.store(name="train_schema", node=TrainApp)
     cs.store(name="evaluate_schema", node=EvaluateApp)
-    try:  # the navigation stage registers its own groups
-        from retnav.nav.config import register_configs as register_nav
-
-        register_nav(cs)
-    except ImportError:
-        pass
+    nav_config.register_configs(cs)
     return cs
 
 
@@ -174,19 +98,31 @@ def load(config_name: str, overrides: list[str] | None = None) -> Any:
     return to_object(cfg)
 
 
+def _pop_quiet(argv: list[str]) -> bool:
+    """Remove ``-q``/``--quiet`` from ``argv`` (Hydra would refuse them); True if present."""
+    quiet = any(a in QUIET_FLAGS for a in argv[1:])
+    argv[1:] = [a for a in argv[1:] if a not in QUIET_FLAGS]
+    return quiet
+
+
 def entry_point(config_name: str) -> Callable[[Callable[[Any], Any]], Callable[[], Any]]:
     """Decorate ``fn(validated_config)`` as a Hydra main over ``configs/<config_name>.yaml``.
 
-    Errors raised on purpose (:class:`RetnavError`) are printed as one line and exit with
-    status 2, instead of a traceback.
+    Logging follows Hydra's conventions: INFO and above on stderr by default
+    (``hydra/job_logging=retnav``), ``hydra.verbose=true`` (or ``=[retnav.model]``) for
+    DEBUG, and ``-q``/``--quiet`` for warnings and errors only. Errors raised on purpose
+    (:class:`RetnavError`) are printed as one line and exit with status 2, not a traceback.
     """
     import hydra
 
     def wrap(fn: Callable[[Any], Any]) -> Callable[[], Any]:
         register()
+        quiet = {"on": False}
 
         @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name=config_name)
         def _main(cfg: DictConfig) -> Any:
+            if quiet["on"]:  # after Hydra configured logging, so this wins
+                logging.getLogger().setLevel(logging.WARNING)
             try:
                 return fn(to_object(cfg))
             except RetnavError as exc:
@@ -195,6 +131,8 @@ def entry_point(config_name: str) -> Callable[[Callable[[Any], Any]], Callable[[
 
         @functools.wraps(fn)
         def main() -> Any:
+            runinfo.mark_start()
+            quiet["on"] = _pop_quiet(sys.argv)
             return _main()
 
         return main

@@ -108,11 +108,11 @@ def interval(
     vals = vector(field, value, 2, unit)
     a, b = vals
     if a > b or a < lo or b > hi or (positive_low and a <= 0):
+        within = "" if math.isinf(lo) and math.isinf(hi) else \
+            f" within {_interval(lo, hi, False, False)}"
         extra = " and low > 0" if positive_low else ""
-        raise ConfigError(
-            field, value, f"a pair [low, high] with low <= high within "
-            f"{_interval(lo, hi, False, False)}{extra}{unit}"
-        )
+        raise ConfigError(field, value,
+                          f"a pair [low, high] with low <= high{within}{extra}{unit}")
     return a, b
 
 

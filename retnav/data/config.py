@@ -1,28 +1,22 @@
-"""Configuration schemas of the data stage (collection, labels, training cache)."""
+"""Configuration schemas of the data stage (collection, labels, training cache).
+
+Also the top-level configs of ``retnav-collect`` (:class:`CollectApp`) and ``retnav-prepare``
+(:class:`PrepareApp`); like every schema module this one imports no stage code, so loading a
+config never pulls in the recorder or OpenCV.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+from retnav import validate as check
 from retnav.errors import ConfigError
+from retnav.sim.config import WorldApp
 
 # The paper's data: 12 open-sky eyes and 14 intact eyes, 150 trajectories each.
 PAPER_EYES = {"open_sky": 12, "intact": 14}
-
-
-def _pair(prefix: str, name: str, v: Any, lo: float, hi: float, unit: str) -> None:
-    ok = (
-        isinstance(v, list | tuple)
-        and len(v) == 2
-        and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
-        and lo <= v[0] <= v[1] <= hi
-    )
-    if not ok:
-        raise ConfigError(
-            f"{prefix}{name}", v, f"[low, high] with {lo} <= low <= high <= {hi} {unit}"
-        )
 
 
 @dataclass
@@ -49,36 +43,22 @@ class CollectConfig:
     progress: bool = True
 
     def validate(self, prefix: str = "collect.") -> None:
-        if self.num_eyes is not None and (not isinstance(self.num_eyes, int) or self.num_eyes < 1):
-            raise ConfigError(f"{prefix}num_eyes", self.num_eyes, "a positive integer or null")
-        t = self.trajectories_per_eye
-        if not isinstance(t, int) or t < 1:
-            raise ConfigError(f"{prefix}trajectories_per_eye", t, "a positive integer")
-        if not isinstance(self.fps, int | float) or not 1.0 <= self.fps <= 120.0:
-            raise ConfigError(f"{prefix}fps", self.fps, "a frame rate in [1, 120] Hz")
-        _pair(prefix, "speed_mm_s", self.speed_mm_s, 0.05, 10.0, "mm/s")
-        _pair(prefix, "start_clearance_mm", self.start_clearance_mm, 0.05, 6.5, "mm")
-        _pair(prefix, "hover_mm", self.hover_mm, 0.0, 0.5, "mm")
-        if (
-            not isinstance(self.max_lateral_mm, int | float)
-            or not 0.0 <= self.max_lateral_mm <= 8.0
-        ):
-            raise ConfigError(
-                f"{prefix}max_lateral_mm", self.max_lateral_mm, "a number in [0, 8] mm"
-            )
-        if not isinstance(self.view_margin_px, int | float) or not 0 <= self.view_margin_px <= 200:
-            raise ConfigError(f"{prefix}view_margin_px", self.view_margin_px, "[0, 200] px")
-        if self.image_format not in ("jpeg", "png"):
-            raise ConfigError(f"{prefix}image_format", self.image_format, "'jpeg' or 'png'")
-        if not isinstance(self.jpeg_quality, int) or not 50 <= self.jpeg_quality <= 100:
-            raise ConfigError(f"{prefix}jpeg_quality", self.jpeg_quality, "an integer in [50, 100]")
-        if not isinstance(self.workers, int) or self.workers < 0:
-            raise ConfigError(
-                f"{prefix}workers", self.workers, "0 (all cores) or a positive integer"
-            )
-        m = self.lab_minutes_per_trajectory
-        if not isinstance(m, int | float) or not 0.0 <= m <= 10.0:
-            raise ConfigError(f"{prefix}lab_minutes_per_trajectory", m, "a number in [0, 10] min")
+        if self.num_eyes is not None:
+            check.integer(f"{prefix}num_eyes", self.num_eyes, lo=1)
+        check.integer(f"{prefix}trajectories_per_eye", self.trajectories_per_eye, lo=1)
+        check.number(f"{prefix}fps", self.fps, 1.0, 120.0, unit=" Hz")
+        check.interval(f"{prefix}speed_mm_s", self.speed_mm_s, 0.05, 10.0, unit=" mm/s")
+        check.interval(f"{prefix}start_clearance_mm", self.start_clearance_mm, 0.05, 6.5,
+                       unit=" mm")
+        check.interval(f"{prefix}hover_mm", self.hover_mm, 0.0, 0.5, unit=" mm")
+        check.number(f"{prefix}max_lateral_mm", self.max_lateral_mm, 0.0, 8.0, unit=" mm")
+        check.number(f"{prefix}view_margin_px", self.view_margin_px, 0.0, 200.0, unit=" px")
+        check.choice(f"{prefix}image_format", self.image_format, ("jpeg", "png"))
+        check.integer(f"{prefix}jpeg_quality", self.jpeg_quality, 50, 100)
+        check.integer(f"{prefix}workers", self.workers, lo=0)  # 0 = all cores
+        check.number(f"{prefix}lab_minutes_per_trajectory", self.lab_minutes_per_trajectory,
+                     0.0, 10.0, unit=" min")
+        check.boolean(f"{prefix}progress", self.progress)
 
     def eyes_for(self, kind: str) -> int:
         """Number of eyes to record for an eye kind."""
@@ -99,16 +79,15 @@ class PrepareConfig:
     progress: bool = True
 
     def validate(self, prefix: str = "prepare.") -> None:
-        if not isinstance(self.image_size, int) or not 16 <= self.image_size <= 1024:
-            raise ConfigError(f"{prefix}image_size", self.image_size, "an integer in [16, 1024] px")
-        if len(self.bin_lo_mm) != 3:
-            raise ConfigError(
-                f"{prefix}bin_lo_mm", self.bin_lo_mm, "three lower edges [x, y, z] mm"
-            )
-        if len(self.n_bins) != 3 or not all(isinstance(n, int) and n > 0 for n in self.n_bins):
+        check.integer(f"{prefix}image_size", self.image_size, 16, 1024)
+        check.vector(f"{prefix}bin_lo_mm", self.bin_lo_mm, 3, " mm (lower edges x, y, z)")
+        if len(self.n_bins) != 3:
             raise ConfigError(f"{prefix}n_bins", self.n_bins, "three positive integers")
-        if not isinstance(self.bin_width_mm, int | float) or not 0 < self.bin_width_mm <= 1.0:
-            raise ConfigError(f"{prefix}bin_width_mm", self.bin_width_mm, "a width in (0, 1] mm")
+        for i, n in enumerate(self.n_bins):
+            check.integer(f"{prefix}n_bins[{i}]", n, lo=1)
+        check.number(f"{prefix}bin_width_mm", self.bin_width_mm, 0.0, 1.0, lo_open=True,
+                     unit=" mm")
+        check.boolean(f"{prefix}progress", self.progress)
 
     def bin_spec(self) -> Any:
         from retnav.data.bins import BinSpec
@@ -146,9 +125,54 @@ class DataConfig:
     augment: Augment = field(default_factory=Augment)
 
     def validate(self, prefix: str = "data.") -> None:
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ConfigError(f"{prefix}batch_size", self.batch_size, "a positive integer")
-        if not isinstance(self.num_workers, int) or self.num_workers < 0:
-            raise ConfigError(f"{prefix}num_workers", self.num_workers, "an integer >= 0")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError(f"{prefix}val_fraction", self.val_fraction, "a fraction in [0, 1)")
+        check.integer(f"{prefix}batch_size", self.batch_size, lo=1)
+        check.integer(f"{prefix}num_workers", self.num_workers, lo=0)
+        check.number(f"{prefix}val_fraction", self.val_fraction, 0.0, 1.0, hi_open=True)
+        check.integer(f"{prefix}split_seed", self.split_seed, lo=0)
+        for i, e in enumerate(self.holdout_eyes):
+            check.integer(f"{prefix}holdout_eyes[{i}]", e, lo=0)
+        for name in ("brightness", "contrast", "noise_std"):
+            check.nonneg(f"{prefix}augment.{name}", getattr(self.augment, name))
+
+
+@dataclass
+class CollectApp(WorldApp):
+    """``retnav-collect``: record shards (``stage=collect``), build the cache (``prepare``), or
+    both (``all``). Shards go to ``output_dir/<eye kind>/eye_<seed>.mcap``; the cache to
+    ``cache_dir`` (default ``output_dir/cache/<eye kind>``)."""
+
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    prepare: PrepareConfig = field(default_factory=PrepareConfig)
+    output_dir: str = "data/recordings"
+    cache_dir: str | None = None
+    stage: str = "collect"
+
+    def validate(self) -> CollectApp:
+        self.world_config()
+        self.collect.validate()
+        self.prepare.validate()
+        check.choice("stage", self.stage, ("collect", "prepare", "all"))
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder path")
+        return self
+
+    @property
+    def resolved_cache_dir(self) -> str:
+        return self.cache_dir or str(Path(self.output_dir) / "cache" / self.eye.kind)
+
+
+@dataclass
+class PrepareApp:
+    """``retnav-prepare input_dir=DIR output_dir=CACHE``: the training cache alone."""
+
+    input_dir: str = "data/recordings/open_sky"
+    output_dir: str = "data/cache/open_sky"
+    prepare: PrepareConfig = field(default_factory=PrepareConfig)
+
+    def validate(self) -> PrepareApp:
+        self.prepare.validate()
+        if not self.input_dir:
+            raise ConfigError("input_dir", self.input_dir, "the folder of recordings")
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder path for the cache")
+        return self

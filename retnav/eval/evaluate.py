@@ -1,38 +1,45 @@
-"""``retnav-evaluate`` / ``evaluate.py``: an exported network on its training cache.
+"""``retnav-evaluate`` / ``evaluate.py``: an exported network on a cache, by distance group.
 
     retnav-evaluate artifact=data/runs/train/artifact [cache_dir=...] [output_dir=...]
 
-For the training and validation splits (and held-out eyes, if the training held some out)
-it predicts every sample (or a random ``max_samples`` of each split) through the artifact,
-exactly as navigation does, and writes to ``output_dir``:
+On the training cache (the default: the one recorded in the artifact) it splits the samples
+as the training did, into ``train``, ``val`` and (if the training held eyes out)
+``holdout``. On a *foreign* cache, one whose manifest digest differs from the artifact's
+``cache_manifest_hash``, all of it is one ``test`` split: none of it was seen in training,
+and the training's trajectory rule would mislabel part of it "train". Each split is
+predicted (or a random ``max_samples`` of it) through the artifact, exactly as navigation
+does, and ``output_dir`` gets:
 
-* ``errors.csv``: one row per sample (split, eye, trajectory, |d|, truth and error per axis);
+* ``errors.csv``: one row per sample: split, eye, trajectory, row, ``distance_mm`` = |d|,
+  truth ``d_{x,y,z}_mm`` and error ``err_{x,y,z}_mm`` = prediction - truth (mm, robot frame);
 * ``groups.csv``: per split, distance group and axis: n, mean |error|, median, bias, std,
-  sigma^2;
-* ``error_by_distance.png``: box plots of |error| by distance group per axis, train beside
-  validation (the paper's figure);
+  sigma^2 (mm, mm^2);
+* ``error_by_distance.png``: box plots of |error| by distance group per axis, the splits side
+  by side (the paper's figure);
 * ``report.md``: the mean errors per axis beside the paper's, within the last 2 mm, by group;
-* the artifact's sidecar gets ``val_error_table`` and ``sigma2_table`` (the geometry fit's
-  weights), so the navigation runner uses the measured variances.
+* ``config.yaml`` and ``run.json`` (:mod:`retnav.runinfo`) and ``summary.json``;
+* with ``write_sidecar`` (default: on the training cache only), the artifact's sidecar gets
+  ``val_error_table`` and ``sigma2_table`` (the geometry fit's weights, which navigation
+  reads) from the ``val`` split (``test`` on a foreign cache).
 """
 
 from __future__ import annotations
 
-import csv
 import json
+import logging
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, DataError
+from retnav.eval.config import EvaluateApp
 from retnav.eval.metrics import (
     AXES,
-    DEFAULT_EDGES_MM,
     PAPER_MAE_MM,
     check_edges,
     error_table,
@@ -40,50 +47,15 @@ from retnav.eval.metrics import (
     group_labels,
     sigma2_table,
 )
+from retnav.runinfo import write_run_files
 
-
-@dataclass
-class EvaluateApp:
-    """Top-level config of ``retnav-evaluate`` (``configs/evaluate.yaml``).
-
-    Attributes:
-        artifact: the exported model directory.
-        cache_dir: the training cache; null = the one recorded in the artifact.
-        output_dir: where the report goes; null = ``<artifact>/../eval``.
-        groups_mm: distance-group edges (mm); the last group is open (to infinity).
-        max_samples: most samples predicted per split (a random subset; seed ``seed``).
-        last_mm: "within the last N mm" metrics use |d| < last_mm.
-        write_sidecar: write ``val_error_table`` and ``sigma2_table`` into the artifact.
-        backend: ``auto``, ``torchscript`` or ``onnx`` (see ``load_predictor``).
-        seed: subset seed.
-        progress: show a progress bar.
-    """
-
-    artifact: str = "data/runs/train/artifact"
-    cache_dir: str | None = None
-    output_dir: str | None = None
-    groups_mm: list[float] = field(default_factory=lambda: list(DEFAULT_EDGES_MM[:-1]))
-    max_samples: int = 3000
-    last_mm: float = 2.0
-    write_sidecar: bool = True
-    backend: str = "auto"
-    seed: int = 0
-    progress: bool = True
-
-    def validate(self) -> EvaluateApp:
-        """Check every field; raises :class:`ConfigError`."""
-        if not self.artifact:
-            raise ConfigError("artifact", self.artifact, "the exported model's directory")
-        check_edges([*self.groups_mm, math.inf], "groups_mm")
-        if isinstance(self.max_samples, bool) or not isinstance(self.max_samples, int) or (
-            self.max_samples < 1
-        ):
-            raise ConfigError("max_samples", self.max_samples, "a positive integer")
-        if not (isinstance(self.last_mm, int | float) and self.last_mm > 0):
-            raise ConfigError("last_mm", self.last_mm, "a positive distance in mm")
-        if self.backend not in ("auto", "torchscript", "onnx"):
-            raise ConfigError("backend", self.backend, "auto, torchscript or onnx")
-        return self
+__all__ = ["EvaluateApp", "box_plot", "error_frame", "group_frame", "predict_indices",
+           "run_evaluate", "write_report"]
+log = logging.getLogger(__name__)
+ERROR_COLUMNS = ["split", "eye", "traj_id", "row", "distance_mm", "d_x_mm", "d_y_mm", "d_z_mm",
+                 "err_x_mm", "err_y_mm", "err_z_mm"]
+GROUP_COLUMNS = ["split", "group_mm", "axis", "n", "mean_abs_mm", "median_abs_mm", "mean_mm",
+                 "std_mm", "sigma2_mm2"]
 
 
 def _subset(idx: np.ndarray, n: int, seed: int) -> np.ndarray:
@@ -110,11 +82,62 @@ def predict_indices(predictor: Any, cache: Any, idx: np.ndarray, progress: bool 
     return out
 
 
-def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
-    with atomic_target(path) as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows(rows)
+def error_frame(split: str, pred: np.ndarray, truth: np.ndarray, eye: np.ndarray,
+                traj: np.ndarray, rows: np.ndarray) -> pd.DataFrame:
+    """One ``errors.csv`` row per sample (:data:`ERROR_COLUMNS`).
+
+    Args:
+        split: the split's name.
+        pred, truth: (N, 3) predicted and true tip-to-goal vectors d (mm, robot frame).
+        eye, traj, rows: (N,) eye seed, trajectory id and cache row of each sample.
+    """
+    err = pred - truth
+    df = pd.DataFrame({"split": split, "eye": eye.astype(int), "traj_id": traj.astype(int),
+                       "row": rows.astype(int),
+                       "distance_mm": np.linalg.norm(truth, axis=1)})
+    for a, ax in enumerate(AXES):
+        df[f"d_{ax}_mm"] = truth[:, a]
+    for a, ax in enumerate(AXES):
+        df[f"err_{ax}_mm"] = err[:, a]
+    return df[ERROR_COLUMNS]
+
+
+def group_frame(errors: pd.DataFrame, edges_mm: np.ndarray) -> pd.DataFrame:
+    """The error statistics by split, distance group and axis (:data:`GROUP_COLUMNS`).
+
+    Args:
+        errors: an :func:`error_frame` (several splits concatenated).
+        edges_mm: (G + 1,) group edges (mm); a group with no sample has n = 0 and NaN figures.
+
+    Returns:
+        one row per (split, group, axis), splits in their order of appearance: n, mean
+        |error|, median |error|, mean (bias), std (population) and sigma^2 = mean squared
+        error, all mm or mm^2; the same figures as :func:`error_table`'s groups.
+    """
+    labels = group_labels(edges_mm)
+    g = group_index(errors["distance_mm"].to_numpy(), edges_mm)
+    long = errors.assign(group_mm=pd.Categorical.from_codes(g, labels)).melt(
+        id_vars=["split", "group_mm"], value_vars=[f"err_{ax}_mm" for ax in AXES],
+        var_name="axis", value_name="err")
+    long["axis"] = pd.Categorical(long["axis"].str[4], categories=list(AXES))
+    long["split"] = pd.Categorical(long["split"], categories=list(dict.fromkeys(errors["split"])))
+    long["abs"] = long["err"].abs()
+    long["sq"] = long["err"] ** 2
+    grouped = long.groupby(["split", "group_mm", "axis"], observed=False)
+    out = pd.DataFrame({
+        "n": grouped["err"].size(),
+        "mean_abs_mm": grouped["abs"].mean(),
+        "median_abs_mm": grouped["abs"].median(),
+        "mean_mm": grouped["err"].mean(),
+        "std_mm": grouped["err"].std(ddof=0),
+        "sigma2_mm2": grouped["sq"].mean(),
+    }).reset_index()
+    return out[GROUP_COLUMNS]
+
+
+def _write_csv(path: Path, df: pd.DataFrame, decimals: int) -> None:
+    with atomic_target(path) as tmp:
+        df.round(decimals).to_csv(tmp, index=False)
 
 
 def box_plot(per_split: dict[str, tuple[np.ndarray, np.ndarray]], edges: np.ndarray,
@@ -133,7 +156,8 @@ def box_plot(per_split: dict[str, tuple[np.ndarray, np.ndarray]], edges: np.ndar
 
     labels = group_labels(edges)
     names = list(per_split)
-    colours = {"train": "#4C72B0", "val": "#DD8452", "holdout": "#55A868"}
+    colours = {"train": "#4C72B0", "val": "#DD8452", "holdout": "#55A868",
+               "test": "#8172B3"}
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
     width = 0.8 / max(1, len(names))
     for a, ax in enumerate(axes):
@@ -171,17 +195,46 @@ def _fmt(v: Any) -> str:
     return "—" if v is None else f"{v:.3f}"
 
 
-def write_report(path: Path, tables: dict[str, dict[str, Any]], kind: str,
-                 meta: dict[str, Any], png: str) -> None:
-    """The Markdown report: mean errors beside the paper's, last-mm errors, group table."""
+def _group_section(groups: pd.DataFrame) -> list[str]:
+    """Markdown tables, one per split: mean |error| and sigma^2 by distance group."""
+    lines: list[str] = []
+    for split, g in groups.groupby("split", observed=True, sort=False):
+        wide = g.pivot(index="group_mm", columns="axis", values=["mean_abs_mm", "sigma2_mm2"])
+        n = g.groupby("group_mm", observed=False)["n"].first()
+        lines += [f"### {split}", "", "| distance (mm) | n | X | Y | Z | sigma² X | sigma² Y | "
+                  "sigma² Z |", "|---|---|---|---|---|---|---|---|"]
+        for label in wide.index:
+            m = [wide.loc[label, ("mean_abs_mm", ax)] for ax in AXES]
+            s2 = [wide.loc[label, ("sigma2_mm2", ax)] for ax in AXES]
+            lines.append(f"| {label} | {int(n[label])} | "
+                         + " | ".join(_fmt(None if pd.isna(v) else v) for v in m) + " | "
+                         + " | ".join("—" if pd.isna(v) else f"{v:.2e}" for v in s2) + " |")
+        lines.append("")
+    return lines
+
+
+def write_report(path: Path, tables: dict[str, dict[str, Any]], groups: pd.DataFrame,
+                 kind: str, meta: dict[str, Any], png: str) -> None:
+    """The Markdown report: mean errors beside the paper's, last-mm errors, group tables.
+
+    Args:
+        tables: split -> :func:`error_table` (mm).
+        groups: the :func:`group_frame` of the same errors.
+        kind: the eye kind(s) of the cache, for the paper's row.
+        meta: ``artifact``, ``cache_dir``, ``max_samples``, ``wall_s`` and, for a foreign
+            cache, ``note``.
+        png: the box plot's file name (relative to the report).
+    """
     paper = PAPER_MAE_MM.get(kind)
     lines = [f"# Depth-perception evaluation ({kind})", "",
              f"Artifact: `{meta['artifact']}`  ", f"Cache: `{meta['cache_dir']}`  ",
              f"Samples predicted per split: at most {meta['max_samples']}; "
-             f"evaluated in {meta['wall_s']:.0f} s.", "",
-             "## Mean absolute error per axis (mm)", "",
-             "| split | n | X | Y | Z | X last | Y last | Z last |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"evaluated in {meta['wall_s']:.0f} s.", ""]
+    if meta.get("note"):
+        lines += [meta["note"], ""]
+    lines += ["## Mean absolute error per axis (mm)", "",
+              "| split | n | X | Y | Z | X last | Y last | Z last |",
+              "|---|---|---|---|---|---|---|---|"]
     for name, t in tables.items():
         m = t["mean_abs_mm"] or [None] * 3
         ml = t["mean_abs_last_mm"] or [None] * 3
@@ -205,119 +258,156 @@ def write_report(path: Path, tables: dict[str, dict[str, Any]], kind: str,
                          f"recipe target): **{'met' if max(vl) <= 0.1 else 'not met'}**.")
         lines.append("")
     lines += [f"![error by distance]({png})", "", "## By distance group (mean |error|, mm)", ""]
-    for name, t in tables.items():
-        lines += [f"### {name}", "", "| distance (mm) | n | X | Y | Z | sigma² X | sigma² Y | "
-                  "sigma² Z |", "|---|---|---|---|---|---|---|---|"]
-        for g in t["groups"]:
-            m = g["mean_abs_mm"] or [None] * 3
-            s2 = g["sigma2_mm2"] or [None] * 3
-            lines.append(f"| {g['label']} | {g['n']} | " + " | ".join(_fmt(v) for v in m)
-                         + " | " + " | ".join("—" if v is None else f"{v:.2e}" for v in s2)
-                         + " |")
-        lines.append("")
+    lines += _group_section(groups)
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
-    """Evaluate as ``app`` says (see the module docstring). Returns a JSON-able summary."""
-    from retnav.data.cache import load_cache
+def _is_foreign(app: EvaluateApp, meta: dict[str, Any], digest: str | None,
+                training_cache: str | None) -> bool:
+    """Whether the evaluated cache is not the one the artifact was trained on."""
+    recorded = meta.get("cache_manifest_hash")
+    if recorded:
+        return digest != recorded
+    # no digest recorded: only the recorded path can vouch for the cache
+    if app.cache_dir is None or training_cache is None:
+        return app.cache_dir is not None
+    return Path(app.cache_dir).resolve() != Path(training_cache).resolve()
+
+
+def resolved_output_dir(app: EvaluateApp) -> Path:
+    """``app.output_dir``, or ``<artifact>/../eval`` when null."""
+    return Path(app.output_dir or Path(app.artifact).resolve().parent / "eval")
+
+
+def _splits(app: EvaluateApp, cache: Any, data: dict[str, Any],
+            foreign: bool) -> dict[str, np.ndarray]:
+    """Split name -> (M,) in-range cache rows: ``test`` (all) on a foreign cache, else the
+    training's ``train``/``val``/``holdout`` by its trajectory rule."""
     from retnav.data.dataset import split_by_trajectory
+
+    a = cache.arrays
+    in_range = np.asarray(a["in_range"])
+    if foreign:
+        splits = {"test": np.arange(in_range.size)}
+    else:
+        tr, va, ho = split_by_trajectory(a["traj_id"], a["eye_id"],
+                                         data.get("val_fraction", 0.25),
+                                         data.get("split_seed", 0),
+                                         data.get("holdout_eyes", []))
+        splits = {"train": tr, "val": va, "holdout": ho}
+    return {k: v[in_range[v]] for k, v in splits.items()}
+
+
+def _predict_splits(app: EvaluateApp, predictor: Any, cache: Any,
+                    splits: dict[str, np.ndarray], edges: np.ndarray
+                    ) -> tuple[pd.DataFrame, dict[str, dict[str, Any]],
+                               dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Predict each split (a ``max_samples`` subset) and tabulate its errors.
+
+    Returns:
+        the :func:`error_frame` of all splits; split -> :func:`error_table`; split ->
+        (err (N, 3) mm, distance (N,) mm) for the box plot. Empty splits are left out.
+    """
+    a = cache.arrays
+    d_all = np.asarray(a["d"], dtype=np.float64)
+    frames: list[pd.DataFrame] = []
+    tables: dict[str, dict[str, Any]] = {}
+    per_split: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for s_i, (name, idx) in enumerate(splits.items()):
+        if idx.size == 0:
+            continue
+        idx = _subset(idx, app.max_samples, app.seed + s_i)
+        pred = predict_indices(predictor, cache, idx, app.progress, f"evaluate {name}")
+        truth = d_all[idx]
+        df = error_frame(name, pred, truth, np.asarray(a["eye_id"])[idx],
+                         np.asarray(a["traj_id"])[idx], idx)
+        frames.append(df)
+        dist = df["distance_mm"].to_numpy()
+        tables[name] = error_table(pred - truth, dist, edges, app.last_mm)
+        per_split[name] = (pred - truth, dist)
+    errors = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
+        columns=ERROR_COLUMNS)
+    return errors, tables, per_split
+
+
+def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
+    """Evaluate as ``app`` says (see the module docstring).
+
+    Returns:
+        a JSON-able summary (also ``summary.json``): report and plot paths, eye kind,
+        whether the cache is foreign, the splits, per split mean |error| and within the
+        last ``last_mm`` (3,) mm, sample counts, whether the sidecar was written, wall time.
+    """
+    from retnav.data.cache import load_cache
     from retnav.model.export import load_predictor, read_sidecar, update_sidecar
 
     app.validate()
     t0 = time.perf_counter()
+    out = resolved_output_dir(app)
     meta = read_sidecar(app.artifact)
     training = meta.get("training") or {}
     data = training.get("data") or {}
     cache_dir = app.cache_dir or data.get("cache_dir")
     if not cache_dir:
         raise ConfigError("cache_dir", cache_dir,
-                          "the training cache's folder (the artifact does not record one)")
+                          "the cache's folder (the artifact does not record its training cache)")
     predictor = load_predictor(app.artifact, backend=app.backend)
     cache = load_cache(cache_dir, image_size=predictor.input_size, bins=predictor.bins)
-    if meta.get("cache_manifest_hash") and cache.manifest.get("digest") != meta[
-        "cache_manifest_hash"
-    ]:
-        print(f"[evaluate] note: {cache_dir} is not the cache the model was trained on "
-              f"(manifest {cache.manifest.get('digest')} != {meta['cache_manifest_hash']}); "
-              "the splits are still by trajectory but 'train' may not be training data")
-    a = cache.arrays
-    tr, va, ho = split_by_trajectory(a["traj_id"], a["eye_id"], data.get("val_fraction", 0.25),
-                                     data.get("split_seed", 0), data.get("holdout_eyes", []))
-    in_range = np.asarray(a["in_range"])
-    splits = {"train": tr, "val": va, "holdout": ho}
+    digest = cache.manifest.get("digest")
+    foreign = _is_foreign(app, meta, digest, data.get("cache_dir"))
+    write_sidecar = (not foreign) if app.write_sidecar is None else app.write_sidecar
+    files = write_run_files(out, app)
+    note = None
+    if foreign:
+        note = (f"This cache is not the one the model was trained on (manifest {digest}, "
+                f"trained on {meta.get('cache_manifest_hash')}): all of it is the `test` split.")
+        log.info("%s", note)
     edges = check_edges([*app.groups_mm, math.inf])
-    out = Path(app.output_dir or Path(app.artifact).resolve().parent / "eval")
-    out.mkdir(parents=True, exist_ok=True)
-    d_all = np.asarray(a["d"], dtype=np.float64)
-    rows: list[list[Any]] = []
-    tables: dict[str, dict[str, Any]] = {}
-    per_split: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for s_i, (name, idx) in enumerate(splits.items()):
-        idx = idx[in_range[idx]]
-        if idx.size == 0:
-            continue
-        idx = _subset(idx, app.max_samples, app.seed + s_i)
-        pred = predict_indices(predictor, cache, idx, app.progress, f"evaluate {name}")
-        truth = d_all[idx]
-        err = pred - truth
-        dist = np.linalg.norm(truth, axis=1)
-        tables[name] = error_table(err, dist, edges, app.last_mm)
-        per_split[name] = (err, dist)
-        for k, i in enumerate(idx):
-            rows.append([name, int(a["eye_id"][i]), int(a["traj_id"][i]), int(i),
-                         round(float(dist[k]), 5), *np.round(truth[k], 5).tolist(),
-                         *np.round(err[k], 5).tolist()])
+    errors, tables, per_split = _predict_splits(app, predictor, cache,
+                                                _splits(app, cache, data, foreign), edges)
     if not tables:
         raise DataError(f"{cache_dir}: no in-range samples to evaluate")
-    _write_csv(out / "errors.csv", ["split", "eye", "traj_id", "row", "distance_mm", "d_x_mm",
-                                    "d_y_mm", "d_z_mm", "err_x_mm", "err_y_mm", "err_z_mm"],
-               rows)
-    grows = []
-    for name, t in tables.items():
-        for g in t["groups"]:
-            for a_i, ax in enumerate(AXES):
-                grows.append([name, g["label"], ax, g["n"]] + [
-                    None if g[k] is None else round(g[k][a_i], 6)
-                    for k in ("mean_abs_mm", "median_abs_mm", "mean_mm", "std_mm", "sigma2_mm2")
-                ])
-    _write_csv(out / "groups.csv", ["split", "group_mm", "axis", "n", "mean_abs_mm",
-                                    "median_abs_mm", "mean_mm", "std_mm", "sigma2_mm2"], grows)
-    kinds = training.get("cache_eye_kinds") or sorted(
-        {s.get("eye_kind", "?") for s in cache.manifest.get("sources", [])})
+    groups = group_frame(errors, edges)
+    _write_csv(out / "errors.csv", errors, 5)
+    _write_csv(out / "groups.csv", groups, 6)
+    kinds = sorted({s.get("eye_kind", "?") for s in cache.manifest.get("sources", [])}) \
+        if foreign else training.get("cache_eye_kinds") or sorted(
+            {s.get("eye_kind", "?") for s in cache.manifest.get("sources", [])})
     kind = kinds[0] if len(kinds) == 1 else "+".join(kinds)
     png = "error_by_distance.png"
     box_plot(per_split, edges, out / png, f"{kind}: error by tip-to-goal distance")
     wall = time.perf_counter() - t0
     info = {"artifact": str(Path(app.artifact).resolve()), "cache_dir": str(cache_dir),
-            "max_samples": app.max_samples, "wall_s": wall}
-    write_report(out / "report.md", tables, kind, info, png)
+            "max_samples": app.max_samples, "wall_s": wall, "note": note}
+    write_report(out / "report.md", tables, groups, kind, info, png)
     ref = "val" if "val" in tables else next(iter(tables))
-    if app.write_sidecar:
+    if write_sidecar:
         update_sidecar(app.artifact, val_error_table={"split": ref, **tables[ref]},
                        sigma2_table=sigma2_table(tables[ref]),
                        evaluation={"output_dir": str(out), "splits": list(tables),
-                                   "cache_manifest_hash": cache.manifest.get("digest")})
+                                   "foreign_cache": foreign, "cache_manifest_hash": digest})
     summary = {
         "report": str(out / "report.md"),
         "plot": str(out / png),
         "eye_kind": kind,
+        "foreign_cache": foreign,
+        "splits": list(tables),
         "mean_abs_mm": {n: t["mean_abs_mm"] for n, t in tables.items()},
         "mean_abs_last_mm": {n: t["mean_abs_last_mm"] for n, t in tables.items()},
         "n": {n: t["n"] for n, t in tables.items()},
+        "sidecar_written": bool(write_sidecar),
         "wall_s": round(wall, 1),
+        **files,
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
-    print(f"[evaluate] report: {out / 'report.md'}", flush=True)
+    log.info("report: %s", out / "report.md")
     return summary
 
 
 def main() -> Any:
-    """Console entry point ``retnav-evaluate``."""
-    from retnav.configs import entry_point
+    """The former console entry point, kept for console scripts installed before it moved to
+    :func:`retnav.cli.evaluate_main` (a reinstall, ``pip install -e .``, regenerates them)."""
+    import importlib
 
-    @entry_point("evaluate")
-    def _run(app: EvaluateApp) -> None:
-        print(json.dumps(run_evaluate(app)))
-
-    return _run()
+    # Looked up at run time: the CLI sits above this stage (see pyproject's contract).
+    return importlib.import_module("retnav.cli").evaluate_main()

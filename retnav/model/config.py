@@ -11,10 +11,13 @@ and what would be valid.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from retnav import validate as check
 from retnav.data.bins import BinSpec
+from retnav.data.config import DataConfig
 from retnav.errors import ConfigError
 
 ARCHS = ("resnet18",)
@@ -31,29 +34,6 @@ ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
 #: Per-channel mean / std of RGB in [0, 1] (ImageNet's, a neutral choice with weights=None).
 DEFAULT_MEAN = (0.485, 0.456, 0.406)
 DEFAULT_STD = (0.229, 0.224, 0.225)
-
-
-def _finite(name: str, value: Any, *, lo: float | None = None, lo_open: bool = False,
-            hi: float | None = None, valid: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(name, value, valid)
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ConfigError(name, value, valid)
-    if hi is not None and value > hi:
-        raise ConfigError(name, value, valid)
-    return float(value)
-
-
-def _int(name: str, value: Any, *, lo: int, valid: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ConfigError(name, value, valid)
-    return value
-
-
-def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
-    if value not in options:
-        raise ConfigError(name, value, "one of " + ", ".join(repr(o) for o in options))
-    return value
 
 
 def _from_any(cls: Any, cfg: Any, group: str) -> Any:
@@ -131,40 +111,33 @@ class ModelConfig:
 
     def validate(self) -> ModelConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
-        _choice("model.arch", self.arch, ARCHS)
+        check.choice("model.arch", self.arch, ARCHS)
         # ResNet-18 downsamples by 32; below 32 px its last stage would see less than 1 px.
-        _int("model.input_size", self.input_size, lo=32, valid="an integer >= 32 (px)")
-        _choice("model.fusion", self.fusion, FUSIONS)
-        _choice("model.mask", self.mask, MASKS)
-        _finite("model.mask_sigma_px", self.mask_sigma_px, lo=0.0, lo_open=True,
-                valid="a positive number of pixels")
+        check.integer("model.input_size", self.input_size, lo=32)
+        check.choice("model.fusion", self.fusion, FUSIONS)
+        check.choice("model.mask", self.mask, MASKS)
+        check.positive("model.mask_sigma_px", self.mask_sigma_px, " px")
         for name, vals, positive in (("model.mean", self.mean, False),
                                      ("model.std", self.std, True)):
             if len(vals) != 3:
                 raise ConfigError(name, list(vals), "three numbers (R, G, B)")
             for v in vals:
-                _finite(name, v, lo=0.0 if positive else None, lo_open=positive,
-                        valid="three finite numbers" + (" > 0" if positive else ""))
+                (check.positive if positive else check.number)(name, v)
         self.bin_spec()  # BinSpec validates lo/width/n_bins itself
-        _int("model.late_channels", self.late_channels, lo=8, valid="an integer >= 8")
-        _int("model.late_fourier", self.late_fourier, lo=0, valid="an integer >= 0")
-        _choice("model.decode", self.decode, DECODES)
-        _finite("model.label_sigma_bins", self.label_sigma_bins, lo=0.0,
-                valid="a non-negative number of bins (0 = one-hot)")
-        _finite("model.lr", self.lr, lo=0.0, lo_open=True, valid="a positive learning rate")
-        _finite("model.weight_decay", self.weight_decay, lo=0.0, valid="a number >= 0")
-        _choice("model.schedule", self.schedule, SCHEDULES)
-        _finite("model.warmup_frac", self.warmup_frac, lo=0.0, hi=0.5,
-                valid="a fraction in [0, 0.5]")
+        check.integer("model.late_channels", self.late_channels, lo=8)
+        check.integer("model.late_fourier", self.late_fourier, lo=0)
+        check.choice("model.decode", self.decode, DECODES)
+        check.nonneg("model.label_sigma_bins", self.label_sigma_bins, " bins (0 = one-hot)")
+        check.positive("model.lr", self.lr)
+        check.nonneg("model.weight_decay", self.weight_decay)
+        check.choice("model.schedule", self.schedule, SCHEDULES)
+        check.number("model.warmup_frac", self.warmup_frac, 0.0, 0.5)
         if self.schedule == "onecycle" and self.warmup_frac <= 0.0:
             raise ConfigError("model.warmup_frac", self.warmup_frac,
                               "a fraction in (0, 0.5] for schedule='onecycle'")
-        _finite("model.min_lr_frac", self.min_lr_frac, lo=0.0, hi=1.0,
-                valid="a fraction in [0, 1]")
-        if not isinstance(self.channels_last, bool):
-            raise ConfigError("model.channels_last", self.channels_last, "true or false")
-        _finite("model.last_mm", self.last_mm, lo=0.0, lo_open=True,
-                valid="a positive distance in mm")
+        check.number("model.min_lr_frac", self.min_lr_frac, 0.0, 1.0)
+        check.boolean("model.channels_last", self.channels_last)
+        check.positive("model.last_mm", self.last_mm, " mm")
         return self
 
     def bin_spec(self) -> BinSpec:
@@ -218,12 +191,12 @@ class TrainerConfig:
 
     def validate(self) -> TrainerConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
-        _int("trainer.max_epochs", self.max_epochs, lo=-1, valid="an integer >= -1")
-        _int("trainer.max_steps", self.max_steps, lo=-1, valid="an integer >= -1 (-1 = none)")
+        check.integer("trainer.max_epochs", self.max_epochs, lo=-1)
+        check.integer("trainer.max_steps", self.max_steps, lo=-1)  # -1 = no limit
         if self.max_epochs == 0 and self.max_steps in (-1, 0):
             raise ConfigError("trainer.max_epochs", self.max_epochs,
                               "a positive number of epochs or trainer.max_steps > 0")
-        _choice("trainer.accelerator", self.accelerator, ACCELERATORS)
+        check.choice("trainer.accelerator", self.accelerator, ACCELERATORS)
         d = self.devices
         ok_devices = (
             d == "auto"
@@ -235,7 +208,7 @@ class TrainerConfig:
         if not ok_devices:
             raise ConfigError("trainer.devices", d,
                               "'auto', a positive integer, -1 (all) or a list of device ids")
-        _int("trainer.num_nodes", self.num_nodes, lo=1, valid="an integer >= 1")
+        check.integer("trainer.num_nodes", self.num_nodes, lo=1)
         if not isinstance(self.strategy, str) or not self.strategy:
             raise ConfigError("trainer.strategy", self.strategy,
                               "a Lightning strategy name such as 'auto', 'ddp', 'ddp_spawn'")
@@ -245,15 +218,12 @@ class TrainerConfig:
         if self.process_group_backend is not None and not self.strategy.startswith("ddp"):
             raise ConfigError("trainer.process_group_backend", self.process_group_backend,
                               "null unless trainer.strategy is a ddp strategy")
-        _choice("trainer.precision", str(self.precision), PRECISIONS)
+        check.choice("trainer.precision", str(self.precision), PRECISIONS)
         if self.gradient_clip_val is not None:
-            _finite("trainer.gradient_clip_val", self.gradient_clip_val, lo=0.0, lo_open=True,
-                    valid="null or a positive number")
-        _int("trainer.accumulate_grad_batches", self.accumulate_grad_batches, lo=1,
-             valid="an integer >= 1")
-        _int("trainer.log_every_n_steps", self.log_every_n_steps, lo=1, valid="an integer >= 1")
-        _int("trainer.check_val_every_n_epoch", self.check_val_every_n_epoch, lo=1,
-             valid="an integer >= 1")
+            check.positive("trainer.gradient_clip_val", self.gradient_clip_val)
+        check.integer("trainer.accumulate_grad_batches", self.accumulate_grad_batches, lo=1)
+        check.integer("trainer.log_every_n_steps", self.log_every_n_steps, lo=1)
+        check.integer("trainer.check_val_every_n_epoch", self.check_val_every_n_epoch, lo=1)
         for name in ("val_check_interval", "limit_train_batches", "limit_val_batches"):
             v = getattr(self, name)
             if v is None:
@@ -263,11 +233,9 @@ class TrainerConfig:
             ):
                 raise ConfigError("trainer." + name, v,
                                   "null, a fraction in [0, 1] or a non-negative integer count")
-        _int("trainer.num_sanity_val_steps", self.num_sanity_val_steps, lo=-1,
-             valid="an integer >= -1")
+        check.integer("trainer.num_sanity_val_steps", self.num_sanity_val_steps, lo=-1)
         for name in ("deterministic", "enable_progress_bar", "enable_model_summary"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError("trainer." + name, getattr(self, name), "true or false")
+            check.boolean("trainer." + name, getattr(self, name))
         if self.benchmark not in (None, True, False):
             raise ConfigError("trainer.benchmark", self.benchmark, "null, true or false")
         return self
@@ -323,3 +291,65 @@ def register_configs(cs: Any) -> None:
     """
     cs.store(group="model", name="model_schema", node=ModelConfig)
     cs.store(group="trainer", name="trainer_schema", node=TrainerConfig)
+
+
+@dataclass
+class TrainApp:
+    """Top-level config of ``retnav-train`` (``configs/train.yaml``).
+
+    Attributes:
+        model, trainer, data: the config groups of the same names.
+        output_dir: the run folder (checkpoints, logs, artifact, evaluation).
+        seed: ``lightning.seed_everything`` seed (weights, shuffling, workers).
+        resume: ``null`` (start fresh), ``auto`` (the newest checkpoint in
+            ``output_dir/checkpoints`` if there is one) or a checkpoint path.
+        monitor: validation metric that selects the best checkpoint (lower is better).
+        checkpoint_every_n_steps: period of the rolling ``step.ckpt`` (0 = off).
+        max_time_min: wall-clock budget of ``fit`` in minutes (null = none); training stops
+            cleanly when it is spent, and the best checkpoint so far is exported.
+        export: export the best checkpoint to ``output_dir/artifact``.
+        export_formats: subset of ``torchscript``, ``onnx``.
+        evaluate: evaluate the artifact on the train/val splits and write the report.
+        eval_max_samples: most samples per split that the evaluation predicts.
+    """
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    output_dir: str = "data/runs/train"
+    seed: int = 0
+    resume: str | None = None
+    monitor: str = "val/mae_mm"
+    checkpoint_every_n_steps: int = 200
+    max_time_min: float | None = None
+    export: bool = True
+    export_formats: list[str] = field(default_factory=lambda: ["torchscript", "onnx"])
+    evaluate: bool = True
+    eval_max_samples: int = 3000
+
+    def validate(self) -> TrainApp:
+        """Check every field once, early; raises :class:`ConfigError`."""
+        self.model = ModelConfig.from_any(self.model)
+        self.trainer = TrainerConfig.from_any(self.trainer)
+        self.data.validate()
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder path")
+        check.integer("seed", self.seed, lo=0)
+        if self.resume not in (None, "auto") and not os.path.isfile(str(self.resume)):
+            raise ConfigError("resume", self.resume, "null, 'auto' or an existing .ckpt file")
+        if not isinstance(self.monitor, str) or not self.monitor.startswith("val/"):
+            raise ConfigError("monitor", self.monitor, "a validation metric, e.g. 'val/mae_mm'")
+        check.integer("checkpoint_every_n_steps", self.checkpoint_every_n_steps, lo=0)
+        if self.max_time_min is not None:
+            check.positive("max_time_min", self.max_time_min, " min (or null)")
+        check.boolean("export", self.export)
+        check.boolean("evaluate", self.evaluate)
+        bad = [f for f in self.export_formats if f not in ("torchscript", "onnx")]
+        if bad or not self.export_formats:
+            raise ConfigError("export_formats", list(self.export_formats),
+                              "a non-empty subset of [torchscript, onnx]")
+        if self.evaluate and not self.export:
+            raise ConfigError("evaluate", self.evaluate,
+                              "false, or export=true (the evaluation reads the artifact)")
+        check.integer("eval_max_samples", self.eval_max_samples, lo=1)
+        return self

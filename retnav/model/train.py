@@ -8,90 +8,29 @@ Writes, under ``output_dir``: ``checkpoints/`` (best by ``monitor``, ``last.ckpt
 epoch end and ``step.ckpt`` every ``checkpoint_every_n_steps``, so a killed run loses little
 and ``resume=auto`` picks up from the newest), ``logs/metrics.csv`` (CSV logger), ``tb/``
 (TensorBoard), ``artifact/`` (the exported model, :mod:`retnav.model.export`) and
-``train_summary.json``. With ``evaluate=true`` the evaluation report
-(:mod:`retnav.eval`) is written to ``output_dir/eval`` and its tables into the artifact.
+``train_summary.json``. The evaluation (``evaluate=true``) is the next stage, chained by
+:func:`retnav.pipelines.train_export_evaluate` (what ``retnav-train`` runs), so this module
+does not depend on :mod:`retnav.eval`.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
 from retnav.atomic import atomic_write_text
-from retnav.data.config import DataConfig
-from retnav.errors import ConfigError, DataError
-from retnav.model.config import ModelConfig, TrainerConfig
+from retnav.errors import DataError
+from retnav.model.config import TrainApp
+from retnav.runinfo import write_run_files
 
-
-@dataclass
-class TrainApp:
-    """Top-level config of ``retnav-train`` (``configs/train.yaml``).
-
-    Attributes:
-        model, trainer, data: the config groups of the same names.
-        output_dir: the run folder (checkpoints, logs, artifact, evaluation).
-        seed: ``lightning.seed_everything`` seed (weights, shuffling, workers).
-        resume: ``null`` (start fresh), ``auto`` (the newest checkpoint in
-            ``output_dir/checkpoints`` if there is one) or a checkpoint path.
-        monitor: validation metric that selects the best checkpoint (lower is better).
-        checkpoint_every_n_steps: period of the rolling ``step.ckpt`` (0 = off).
-        max_time_min: wall-clock budget of ``fit`` in minutes (null = none); training stops
-            cleanly when it is spent, and the best checkpoint so far is exported.
-        export: export the best checkpoint to ``output_dir/artifact``.
-        export_formats: subset of ``torchscript``, ``onnx``.
-        evaluate: evaluate the artifact on the train/val splits and write the report.
-        eval_max_samples: most samples per split that the evaluation predicts.
-    """
-
-    model: ModelConfig = field(default_factory=ModelConfig)
-    trainer: TrainerConfig = field(default_factory=TrainerConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    output_dir: str = "data/runs/train"
-    seed: int = 0
-    resume: str | None = None
-    monitor: str = "val/mae_mm"
-    checkpoint_every_n_steps: int = 200
-    max_time_min: float | None = None
-    export: bool = True
-    export_formats: list[str] = field(default_factory=lambda: ["torchscript", "onnx"])
-    evaluate: bool = True
-    eval_max_samples: int = 3000
-
-    def validate(self) -> TrainApp:
-        """Check every field once, early; raises :class:`ConfigError`."""
-        self.model = ModelConfig.from_any(self.model)
-        self.trainer = TrainerConfig.from_any(self.trainer)
-        self.data.validate()
-        if not self.output_dir:
-            raise ConfigError("output_dir", self.output_dir, "a folder path")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError("seed", self.seed, "an integer >= 0")
-        if self.resume not in (None, "auto") and not os.path.isfile(str(self.resume)):
-            raise ConfigError("resume", self.resume, "null, 'auto' or an existing .ckpt file")
-        if not isinstance(self.monitor, str) or not self.monitor.startswith("val/"):
-            raise ConfigError("monitor", self.monitor, "a validation metric, e.g. 'val/mae_mm'")
-        if not isinstance(self.checkpoint_every_n_steps, int) or self.checkpoint_every_n_steps < 0:
-            raise ConfigError("checkpoint_every_n_steps", self.checkpoint_every_n_steps,
-                              "an integer >= 0 (0 = off)")
-        if self.max_time_min is not None and not (
-            isinstance(self.max_time_min, int | float) and self.max_time_min > 0
-        ):
-            raise ConfigError("max_time_min", self.max_time_min, "null or minutes > 0")
-        bad = [f for f in self.export_formats if f not in ("torchscript", "onnx")]
-        if bad or not self.export_formats:
-            raise ConfigError("export_formats", list(self.export_formats),
-                              "a non-empty subset of [torchscript, onnx]")
-        if self.evaluate and not self.export:
-            raise ConfigError("evaluate", self.evaluate,
-                              "false, or export=true (the evaluation reads the artifact)")
-        if not isinstance(self.eval_max_samples, int) or self.eval_max_samples < 1:
-            raise ConfigError("eval_max_samples", self.eval_max_samples, "a positive integer")
-        return self
+__all__ = ["TrainApp", "export_run", "run_train", "write_train_summary"]
+log = logging.getLogger(__name__)
 
 
 def _resume_path(app: TrainApp, ckpt_dir: Path) -> str | None:
@@ -114,15 +53,19 @@ def _metrics(trainer: Any) -> dict[str, float]:
 
 
 def run_train(app: TrainApp) -> dict[str, Any]:
-    """Train, checkpoint, export and (optionally) evaluate as ``app`` says.
+    """Train, checkpoint and (with ``app.export``) export as ``app`` says; no evaluation
+    (that is :func:`retnav.pipelines.train_export_evaluate`).
 
     Returns:
-        a JSON-able summary: output folder, best checkpoint, artifact, final validation
-        metrics (mm), epochs/steps run, wall time (s) and training samples/s.
+        a JSON-able summary, also written to ``output_dir/train_summary.json``: output
+        folder, best checkpoint, artifact, final validation metrics (mm), epochs/steps run,
+        wall time (s), training samples/s and the cache's manifest digest. Empty on
+        non-zero DDP ranks.
     """
     import lightning as L
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+    from lightning.pytorch.utilities import rank_zero_only
 
     from retnav.data.dataset import RetinaDataModule
     from retnav.model.module import RetNavModule
@@ -131,6 +74,8 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     out = Path(app.output_dir).resolve()
     ckpt_dir = out / "checkpoints"
     out.mkdir(parents=True, exist_ok=True)
+    if rank_zero_only.rank == 0:  # DDP ranks > 0 re-run this; one writer per folder
+        write_run_files(out, app)
     L.seed_everything(app.seed, workers=True, verbose=False)
 
     dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec())
@@ -138,9 +83,9 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     if len(dm.train_set) == 0:
         raise DataError(f"{app.data.cache_dir}: no in-range training samples after the split")
     has_val = len(dm.val_set) > 0
-    print(f"[train] {len(dm.train_set)} training / {len(dm.val_set)} validation samples "
-          f"from {app.data.cache_dir} ({dm.cache.manifest['n_trajectories']} trajectories)",
-          flush=True)
+    log.info("%d training / %d validation samples from %s (%d trajectories)",
+             len(dm.train_set), len(dm.val_set), app.data.cache_dir,
+             dm.cache.manifest["n_trajectories"])
 
     module = RetNavModule(app.model)
     best_cb = ModelCheckpoint(
@@ -166,7 +111,7 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     )
     resume = _resume_path(app, ckpt_dir)
     if resume:
-        print(f"[train] resuming from {resume}", flush=True)
+        log.info("resuming from %s", resume)
     t0 = time.perf_counter()
     trainer.fit(module, datamodule=dm, ckpt_path=resume)
     wall = time.perf_counter() - t0
@@ -185,17 +130,23 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         "cache_manifest_digest": dm.cache.manifest.get("digest"),
     }
     if app.export:
-        summary.update(export_and_evaluate(app, best, dm.cache.manifest, summary["metrics"]))
-    atomic_write_text(out / "train_summary.json", json.dumps(summary, indent=1))
+        summary["artifact"] = str(export_run(app, best, dm.cache.manifest, summary["metrics"]))
+    write_train_summary(out, summary)
     return summary
 
 
-def export_and_evaluate(app: TrainApp, best: str, manifest: dict[str, Any],
-                        metrics: dict[str, float]) -> dict[str, Any]:
-    """Export checkpoint ``best`` to ``output_dir/artifact`` and, with ``app.evaluate``,
-    evaluate it into ``output_dir/eval``; returns the summary entries (artifact, evaluation).
+def write_train_summary(output_dir: str | Path, summary: dict[str, Any]) -> None:
+    """(Re)write ``output_dir/train_summary.json`` (atomically)."""
+    atomic_write_text(Path(output_dir) / "train_summary.json", json.dumps(summary, indent=1))
 
-    Also the way to redo these two steps of a finished run without training again.
+
+def export_run(app: TrainApp, best: str, manifest: dict[str, Any],
+               metrics: dict[str, float]) -> Path:
+    """Export checkpoint ``best`` to ``output_dir/artifact``; returns the artifact folder.
+
+    ``manifest`` is the training cache's (its digest goes into the sidecar as
+    ``cache_manifest_hash``), ``metrics`` the final validation figures (mm). Also the way to
+    redo the export of a finished run without training again.
     """
     from retnav.model.export import export_checkpoint
 
@@ -211,26 +162,14 @@ def export_and_evaluate(app: TrainApp, best: str, manifest: dict[str, Any],
     }
     art = export_checkpoint(best, out / "artifact", cache_manifest_hash=manifest.get("digest"),
                             formats=tuple(app.export_formats), training=training)
-    res: dict[str, Any] = {"artifact": str(art)}
-    print(f"[train] exported {art}", flush=True)
-    if app.evaluate:
-        from retnav.eval.evaluate import EvaluateApp, run_evaluate
-
-        ev = run_evaluate(EvaluateApp(artifact=str(art), output_dir=str(out / "eval"),
-                                      max_samples=app.eval_max_samples))
-        res["evaluation"] = {k: ev[k] for k in ("report", "mean_abs_mm", "mean_abs_last_mm")
-                             if k in ev}
-    return res
+    log.info("exported %s", art)
+    return Path(art)
 
 
 def main() -> Any:
-    """Console entry point ``retnav-train`` (Hydra overrides on the command line)."""
-    from retnav.configs import entry_point
+    """The former console entry point, kept for console scripts installed before it moved to
+    :func:`retnav.cli.train_main` (a reinstall, ``pip install -e .``, regenerates them)."""
+    import importlib
 
-    @entry_point("train")
-    def _run(app: TrainApp) -> None:
-        summary = run_train(app)
-        if summary:
-            print(json.dumps(summary))
-
-    return _run()
+    # Looked up at run time: the CLI sits above this stage (see pyproject's contract).
+    return importlib.import_module("retnav.cli").train_main()

@@ -7,48 +7,14 @@ dotted field name, the value and what would be valid.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from retnav import validate as check
 from retnav.errors import ConfigError
 
 EYE_KINDS = ("open_sky", "intact")
 DRIFT_KINDS = ("none", "random", "custom")
-
-
-def _positive(prefix: str, name: str, value: Any, unit: str = "") -> None:
-    if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{prefix}{name}", value, f"a positive finite number{unit}")
-
-
-def _nonneg(prefix: str, name: str, value: Any, unit: str = "") -> None:
-    if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-        raise ConfigError(f"{prefix}{name}", value, f"a non-negative finite number{unit}")
-
-
-def _range(prefix: str, name: str, value: Any, lo: float, hi: float, unit: str = "") -> None:
-    ok = isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi
-    if not ok:
-        raise ConfigError(f"{prefix}{name}", value, f"a number in [{lo}, {hi}]{unit}")
-
-
-def _pair(prefix: str, name: str, value: Any, positive: bool = True, unit: str = "") -> None:
-    vals = list(value) if isinstance(value, list | tuple) else None
-    if vals is None or len(vals) != 2 or not all(isinstance(v, int | float) for v in vals):
-        raise ConfigError(f"{prefix}{name}", value, f"a pair [low, high]{unit}")
-    if vals[0] > vals[1] or (positive and vals[0] <= 0):
-        raise ConfigError(
-            f"{prefix}{name}", value, f"low <= high{' and low > 0' if positive else ''}{unit}"
-        )
-
-
-def _vec3(prefix: str, name: str, value: Any, unit: str = "") -> None:
-    vals = list(value) if isinstance(value, list | tuple) else None
-    if vals is None or len(vals) != 3 or not all(
-        isinstance(v, int | float) and math.isfinite(v) for v in vals
-    ):
-        raise ConfigError(f"{prefix}{name}", value, f"three finite numbers [x, y, z]{unit}")
 
 
 @dataclass
@@ -67,12 +33,13 @@ class LightConfig:
     ambient: float = 0.25
 
     def validate(self, prefix: str = "eye.light.") -> None:
-        _vec3(prefix, "position_mm", self.position_mm, " mm")
-        _vec3(prefix, "target_mm", self.target_mm, " mm")
-        _positive(prefix, "aperture_radius_mm", self.aperture_radius_mm, " mm")
-        _nonneg(prefix, "intensity", self.intensity)
-        _range(prefix, "cone_half_angle_deg", self.cone_half_angle_deg, 1.0, 89.0, " deg")
-        _range(prefix, "ambient", self.ambient, 0.0, 1.0)
+        check.vector(f"{prefix}position_mm", self.position_mm, 3, " mm")
+        check.vector(f"{prefix}target_mm", self.target_mm, 3, " mm")
+        check.positive(f"{prefix}aperture_radius_mm", self.aperture_radius_mm, " mm")
+        check.nonneg(f"{prefix}intensity", self.intensity)
+        check.number(f"{prefix}cone_half_angle_deg", self.cone_half_angle_deg,
+                     1.0, 89.0, unit=" deg")
+        check.number(f"{prefix}ambient", self.ambient, 0.0, 1.0)
 
 
 @dataclass
@@ -95,18 +62,17 @@ class OpticsConfig:
     minutes_since_preparation: float = 0.0
 
     def validate(self, prefix: str = "eye.optics.") -> None:
-        _positive(prefix, "mm_per_px", self.mm_per_px, " mm/px")
-        _range(prefix, "k1", self.k1, -0.5, 0.5)
-        _range(prefix, "k2", self.k2, -0.5, 0.5)
-        _range(prefix, "haze", self.haze, 0.0, 0.9)
-        _nonneg(prefix, "haze_per_min", self.haze_per_min, " per min")
-        _nonneg(prefix, "blur_px", self.blur_px, " px")
-        _nonneg(prefix, "blur_px_per_min", self.blur_px_per_min, " px per min")
-        _range(prefix, "contrast", self.contrast, 0.05, 1.0)
-        if not isinstance(self.floaters, int) or self.floaters < 0:
-            raise ConfigError(f"{prefix}floaters", self.floaters, "a non-negative integer")
-        _range(prefix, "vignette_radius", self.vignette_radius, 0.0, 2.0)
-        _nonneg(prefix, "minutes_since_preparation", self.minutes_since_preparation, " min")
+        check.positive(f"{prefix}mm_per_px", self.mm_per_px, " mm/px")
+        check.number(f"{prefix}k1", self.k1, -0.5, 0.5)
+        check.number(f"{prefix}k2", self.k2, -0.5, 0.5)
+        check.number(f"{prefix}haze", self.haze, 0.0, 0.9)
+        check.nonneg(f"{prefix}haze_per_min", self.haze_per_min, " per min")
+        check.nonneg(f"{prefix}blur_px", self.blur_px, " px")
+        check.nonneg(f"{prefix}blur_px_per_min", self.blur_px_per_min, " px per min")
+        check.number(f"{prefix}contrast", self.contrast, 0.05, 1.0)
+        check.integer(f"{prefix}floaters", self.floaters, lo=0)
+        check.number(f"{prefix}vignette_radius", self.vignette_radius, 0.0, 2.0)
+        check.nonneg(f"{prefix}minutes_since_preparation", self.minutes_since_preparation, " min")
 
     def haze_at(self, minutes: float) -> float:
         """Haze fraction in [0, 0.9] after ``minutes`` since preparation."""
@@ -146,38 +112,27 @@ class EyeConfig:
     optics: OpticsConfig = field(default_factory=OpticsConfig)
 
     def validate(self, prefix: str = "eye.") -> None:
-        if self.kind not in EYE_KINDS:
-            raise ConfigError(f"{prefix}kind", self.kind, f"one of {', '.join(EYE_KINDS)}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"{prefix}seed", self.seed, "a non-negative integer")
-        _range(prefix, "axial_length_mm", self.axial_length_mm, 15.0, 35.0, " mm")
-        _pair(prefix, "semi_axes_mm", self.semi_axes_mm, unit=" mm")
-        lo, hi = self.semi_axes_mm
-        if not 5.0 <= lo <= hi <= 20.0:
-            raise ConfigError(
-                f"{prefix}semi_axes_mm", self.semi_axes_mm, "a range within [5, 20] mm"
-            )
-        _range(prefix, "tilt_max_deg", self.tilt_max_deg, 0.0, 20.0, " deg")
+        check.choice(f"{prefix}kind", self.kind, EYE_KINDS)
+        check.integer(f"{prefix}seed", self.seed, lo=0)
+        check.number(f"{prefix}axial_length_mm", self.axial_length_mm, 15.0, 35.0, unit=" mm")
+        check.interval(f"{prefix}semi_axes_mm", self.semi_axes_mm, 5.0, 20.0, unit=" mm")
+        check.number(f"{prefix}tilt_max_deg", self.tilt_max_deg, 0.0, 20.0, unit=" deg")
         for name in ("n_bumps", "n_folds"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 0:
-                raise ConfigError(f"{prefix}{name}", v, "a non-negative integer")
-        _range(prefix, "bump_height_mm", self.bump_height_mm, 0.0, 0.5, " mm")
-        _pair(prefix, "bump_width_mm", self.bump_width_mm, unit=" mm")
-        _pair(prefix, "vessel_width_mm", self.vessel_width_mm, unit=" mm")
-        _pair(prefix, "disc_offset_mm", self.disc_offset_mm, positive=False, unit=" mm")
-        _positive(prefix, "disc_radius_mm", self.disc_radius_mm, " mm")
-        _range(prefix, "limbus_radius_mm", self.limbus_radius_mm, 3.0, 9.0, " mm")
-        _range(prefix, "incision_behind_limbus_mm", self.incision_behind_limbus_mm, 1.0, 8.0)
-        _range(prefix, "incision_azimuth_deg", self.incision_azimuth_deg, -360.0, 360.0)
-        _range(prefix, "texture_mm_per_px", self.texture_mm_per_px, 0.002, 0.05, " mm/px")
-        ext = self.extent_mm
-        if (
-            not isinstance(ext, list | tuple)
-            or len(ext) != 2
-            or not all(isinstance(e, int | float) and 2.0 <= e <= 12.0 for e in ext)
-        ):
-            raise ConfigError(f"{prefix}extent_mm", ext, "[half-width x, half-width y] in [2, 12]")
+            check.integer(f"{prefix}{name}", getattr(self, name), lo=0)
+        check.number(f"{prefix}bump_height_mm", self.bump_height_mm, 0.0, 0.5, unit=" mm")
+        check.interval(f"{prefix}bump_width_mm", self.bump_width_mm, positive_low=True, unit=" mm")
+        check.interval(f"{prefix}vessel_width_mm", self.vessel_width_mm,
+                       positive_low=True, unit=" mm")
+        check.interval(f"{prefix}disc_offset_mm", self.disc_offset_mm, unit=" mm")
+        check.positive(f"{prefix}disc_radius_mm", self.disc_radius_mm, " mm")
+        check.number(f"{prefix}limbus_radius_mm", self.limbus_radius_mm, 3.0, 9.0, unit=" mm")
+        check.number(f"{prefix}incision_behind_limbus_mm", self.incision_behind_limbus_mm, 1.0, 8.0)
+        check.number(f"{prefix}incision_azimuth_deg", self.incision_azimuth_deg, -360.0, 360.0)
+        check.number(f"{prefix}texture_mm_per_px", self.texture_mm_per_px,
+                     0.002, 0.05, unit=" mm/px")
+        ext = check.vector(f"{prefix}extent_mm", self.extent_mm, 2, " mm (half-widths x, y)")
+        for i, e in enumerate(ext):
+            check.number(f"{prefix}extent_mm[{i}]", e, 2.0, 12.0, unit=" mm")
         self.light.validate(prefix + "light.")
         self.optics.validate(prefix + "optics.")
 
@@ -200,17 +155,14 @@ class CameraConfig:
     noise_bank: int = 12
 
     def validate(self, prefix: str = "camera.") -> None:
-        for name, lo, hi in (("width", 32, 4096), ("height", 32, 4096)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or not lo <= v <= hi:
-                raise ConfigError(f"{prefix}{name}", v, f"an integer in [{lo}, {hi}] px")
-        _range(prefix, "height_mm", self.height_mm, 30.0, 1000.0, " mm")
-        _range(prefix, "focus_z_mm", self.focus_z_mm, -10.0, 20.0, " mm")
-        _nonneg(prefix, "dof_blur_px_per_mm", self.dof_blur_px_per_mm, " px/mm")
-        _range(prefix, "noise_std", self.noise_std, 0.0, 30.0, " DN")
-        _range(prefix, "exposure", self.exposure, 0.1, 4.0)
-        if not isinstance(self.noise_bank, int) or not 1 <= self.noise_bank <= 64:
-            raise ConfigError(f"{prefix}noise_bank", self.noise_bank, "an integer in [1, 64]")
+        for name in ("width", "height"):
+            check.integer(f"{prefix}{name}", getattr(self, name), 32, 4096)
+        check.number(f"{prefix}height_mm", self.height_mm, 30.0, 1000.0, unit=" mm")
+        check.number(f"{prefix}focus_z_mm", self.focus_z_mm, -10.0, 20.0, unit=" mm")
+        check.nonneg(f"{prefix}dof_blur_px_per_mm", self.dof_blur_px_per_mm, " px/mm")
+        check.number(f"{prefix}noise_std", self.noise_std, 0.0, 30.0, unit=" DN")
+        check.number(f"{prefix}exposure", self.exposure, 0.1, 4.0)
+        check.integer(f"{prefix}noise_bank", self.noise_bank, 1, 64)
 
 
 @dataclass
@@ -230,13 +182,15 @@ class RobotConfig:
 
     def validate(self, prefix: str = "robot.") -> None:
         for name in ("v_max_mm_s", "w_max_rad_s", "a_max_mm_s2", "alpha_max_rad_s2"):
-            _positive(prefix, name, getattr(self, name))
-        _range(prefix, "sim_rate_hz", self.sim_rate_hz, 1000.0, 100000.0, " Hz (>= 1 kHz)")
-        _range(prefix, "control_rate_hz", self.control_rate_hz, 1.0, self.sim_rate_hz, " Hz")
-        _nonneg(prefix, "encoder_noise_mm", self.encoder_noise_mm, " mm")
-        _nonneg(prefix, "encoder_noise_rad", self.encoder_noise_rad, " rad")
-        _range(prefix, "needle_radius_mm", self.needle_radius_mm, 0.005, 0.5, " mm")
-        _range(prefix, "bevel_length_mm", self.bevel_length_mm, 0.0, 2.0, " mm")
+            check.positive(f"{prefix}{name}", getattr(self, name))
+        check.number(f"{prefix}sim_rate_hz", self.sim_rate_hz,
+                     1000.0, 100000.0, unit=" Hz (>= 1 kHz)")
+        check.number(f"{prefix}control_rate_hz", self.control_rate_hz,
+                     1.0, self.sim_rate_hz, unit=" Hz")
+        check.nonneg(f"{prefix}encoder_noise_mm", self.encoder_noise_mm, " mm")
+        check.nonneg(f"{prefix}encoder_noise_rad", self.encoder_noise_rad, " rad")
+        check.number(f"{prefix}needle_radius_mm", self.needle_radius_mm, 0.005, 0.5, unit=" mm")
+        check.number(f"{prefix}bevel_length_mm", self.bevel_length_mm, 0.0, 2.0, unit=" mm")
 
 
 @dataclass
@@ -257,16 +211,14 @@ class DriftConfig:
     seed: int = 0
 
     def validate(self, prefix: str = "drift.") -> None:
-        if self.kind not in DRIFT_KINDS:
-            raise ConfigError(f"{prefix}kind", self.kind, f"one of {', '.join(DRIFT_KINDS)}")
-        _range(prefix, "amplitude_mm", self.amplitude_mm, 0.0, 3.0, " mm")
-        if not isinstance(self.n_moves, int) or not 0 <= self.n_moves <= 100:
-            raise ConfigError(f"{prefix}n_moves", self.n_moves, "an integer in [0, 100]")
-        _pair(prefix, "move_duration_s", self.move_duration_s, unit=" s")
-        _pair(prefix, "window_s", self.window_s, positive=False, unit=" s")
+        check.choice(f"{prefix}kind", self.kind, DRIFT_KINDS)
+        check.number(f"{prefix}amplitude_mm", self.amplitude_mm, 0.0, 3.0, unit=" mm")
+        check.integer(f"{prefix}n_moves", self.n_moves, 0, 100)
+        check.interval(f"{prefix}move_duration_s", self.move_duration_s,
+                       positive_low=True, unit=" s")
+        check.interval(f"{prefix}window_s", self.window_s, unit=" s")
         for i, wp in enumerate(self.waypoints):
-            if not isinstance(wp, list | tuple) or len(wp) != 3:
-                raise ConfigError(f"{prefix}waypoints[{i}]", wp, "[t_start_s, x_mm, y_mm]")
+            check.vector(f"{prefix}waypoints[{i}]", wp, 3, " [t_start_s, x_mm, y_mm]")
         if self.kind == "custom" and not self.waypoints:
             raise ConfigError(f"{prefix}waypoints", self.waypoints, "at least one waypoint")
 
@@ -285,10 +237,10 @@ class ScleraConfig:
     safe_limit_mN: float = 115.0
 
     def validate(self, prefix: str = "sclera.") -> None:
-        _positive(prefix, "stiffness_mN_per_mm", self.stiffness_mN_per_mm, " mN/mm")
-        _nonneg(prefix, "damping_mN_s_per_mm", self.damping_mN_s_per_mm, " mN s/mm")
-        _nonneg(prefix, "noise_mN", self.noise_mN, " mN")
-        _positive(prefix, "safe_limit_mN", self.safe_limit_mN, " mN")
+        check.positive(f"{prefix}stiffness_mN_per_mm", self.stiffness_mN_per_mm, " mN/mm")
+        check.nonneg(f"{prefix}damping_mN_s_per_mm", self.damping_mN_s_per_mm, " mN s/mm")
+        check.nonneg(f"{prefix}noise_mN", self.noise_mN, " mN")
+        check.positive(f"{prefix}safe_limit_mN", self.safe_limit_mN, " mN")
 
 
 @dataclass
@@ -333,3 +285,52 @@ def intact_eye_config(**overrides: Any) -> EyeConfig:
     for k, v in overrides.items():
         setattr(cfg, k, v)
     return cfg
+
+
+@dataclass
+class TipPlacement:
+    """Where ``retnav-render`` puts the tip: ``clearance_mm`` above the retina at (x, y) mm
+    (robot frame)."""
+
+    clearance_mm: float = 0.5
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+
+    def validate(self, prefix: str = "tip.") -> None:
+        check.number(f"{prefix}clearance_mm", self.clearance_mm, -1.0, 10.0, unit=" mm")
+        for name in ("x_mm", "y_mm"):
+            check.number(f"{prefix}{name}", getattr(self, name), -6.0, 6.0, unit=" mm")
+
+
+@dataclass
+class WorldApp:
+    """The world's groups, shared by every entry point's top-level config."""
+
+    eye: EyeConfig = field(default_factory=EyeConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    drift: DriftConfig = field(default_factory=DriftConfig)
+    sclera: ScleraConfig = field(default_factory=ScleraConfig)
+
+    def world_config(self) -> WorldConfig:
+        """The validated :class:`WorldConfig` of these groups."""
+        return WorldConfig(self.eye, self.camera, self.robot, self.drift, self.sclera).validate()
+
+
+@dataclass
+class RenderApp(WorldApp):
+    """``retnav-render``: one frame (and a side view) written to ``output`` (a .png path)."""
+
+    tip: TipPlacement = field(default_factory=TipPlacement)
+    output: str = "frame.png"
+    side_view: bool = True
+    noise: bool = True
+
+    def validate(self) -> RenderApp:
+        self.world_config()
+        self.tip.validate()
+        if not str(self.output).lower().endswith(".png"):
+            raise ConfigError("output", self.output, "a path ending in .png")
+        check.boolean("side_view", self.side_view)
+        check.boolean("noise", self.noise)
+        return self

@@ -20,37 +20,9 @@ import cv2
 import numpy as np
 
 from retnav.errors import ConfigError
+from retnav.tracking.config import FlowConfig
 
-
-@dataclass
-class FlowConfig:
-    """Tracker settings (pixels unless stated)."""
-
-    roi_w: int = 300
-    roi_h: int = 160
-    max_corners: int = 150
-    quality: float = 0.005
-    min_distance: int = 6
-    block_size: int = 7
-    win: int = 21
-    levels: int = 3
-    fb_max_px: float = 0.3
-    inlier_px: float = 0.6
-    min_points: int = 8
-    margin_px: int = 48
-
-    def validate(self, prefix: str = "tracking.") -> None:
-        for name in ("roi_w", "roi_h", "max_corners", "min_distance", "block_size", "win",
-                     "min_points", "margin_px"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ConfigError(f"{prefix}{name}", v, "a positive integer")
-        if self.levels < 0:
-            raise ConfigError(f"{prefix}levels", self.levels, "an integer >= 0")
-        for name in ("quality", "fb_max_px", "inlier_px"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or v <= 0:
-                raise ConfigError(f"{prefix}{name}", v, "a positive number")
+__all__ = ["FlowConfig", "GoalTracker", "Shift", "estimate_shift"]
 
 
 @dataclass

@@ -19,7 +19,7 @@ def test_unknown_eye_option_lists_the_valid_ones():
 
 
 def test_unknown_eye_kind_value_is_a_config_error():
-    with pytest.raises(ConfigError, match=r"eye.kind='foo'.*open_sky, intact"):
+    with pytest.raises(ConfigError, match=r"eye.kind='foo'.*'open_sky', 'intact'"):
         load("render", ["eye.kind=foo"])
 
 
