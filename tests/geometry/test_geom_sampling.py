@@ -220,10 +220,8 @@ def test_sigma2_table_from_artifact_matches_the_sidecar_semantics() -> None:
     np.testing.assert_array_equal(t.groups_for(d), [0, 0, 1, 2])
     np.testing.assert_allclose(t.variances_for(d)[:, 2], [4e-4, 4e-4, 9e-4, 16e-4])
     assert t.variances_mm2.min() > 0  # a zero variance is floored, never an infinite weight
-    try:
-        from retnav.model.predictor import group_sigma2
-    except Exception:  # the model package is optional here
-        pytest.skip("retnav.model.predictor unavailable")
+    from retnav.model.predictor import group_sigma2  # in the package: a broken import fails
+
     np.testing.assert_allclose(t.variances_for(d), np.maximum(group_sigma2(table, d), 1e-12))
     with pytest.raises(ConfigError, match="sigma2_table"):
         Sigma2Table.from_artifact({"edges": [0, 1]})

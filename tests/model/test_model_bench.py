@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -20,16 +21,32 @@ def _positive(x) -> bool:
 
 def test_infer_small_reports_both_fusions() -> None:
     (row,) = infer.run(small=True)
+    assert json.loads(json.dumps(row)) == row
     assert row["benchmark"] == "infer" and row["input_size"] == 32
     for k in ("batch1_ms", "batch1_late_fusion_ms", "geometry_batch_s",
               "geometry_batch_late_fusion_s"):
         assert _positive(row[k]), k
     assert row["n_geometry_goals"] >= 200
+    # small runs the eager torch backend only; the headline figures are its early/late ones
+    assert row["backend"] == "torch"
+    assert row["batch1_ms"] == row["early_torch_batch1_ms"]
+    assert row["batch1_late_fusion_ms"] == row["late_torch_batch1_ms"]
+    assert row["geometry_batch_s"] == row["early_torch_geometry_batch_s"]
+    # units: 200 early-fusion forwards (s) take longer than one (ms)
+    assert row["geometry_batch_s"] * 1e3 > row["batch1_ms"]
+    assert row["goal_batch1_ms"] == 15.0 and row["goal_geometry_batch_s"] == 1.0
 
 
 def test_train_small_measures_the_real_pipeline() -> None:
     (row,) = bench_train.run(small=True)
+    assert json.loads(json.dumps(row)) == row
     assert row["benchmark"] == "train" and _positive(row["model_samples_per_s"])
+    assert (row["input_size"], row["batch_size"], row["fusion"]) == (32, 4, "early")
+    # samples/s and the step time (ms) are the same measurement: batch / median step
+    assert math.isclose(row["model_samples_per_s"], row["batch_size"] / row["model_step_ms"] * 1e3,
+                        rel_tol=0.02)
+    assert math.isclose(row["pipeline_ratio"],
+                        row["pipeline_samples_per_s"] / row["model_samples_per_s"], rel_tol=0.02)
     # the real RetinaDataModule over a freshly recorded cache; the ratio is a measured figure
     assert _positive(row["pipeline_samples_per_s"]) and _positive(row["pipeline_ratio"])
     assert "RetinaDataModule" in row["pipeline"]

@@ -28,6 +28,17 @@ def test_retnav_render_console_script_last_line_is_json(tmp_path):
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert {"tip_px", "shadow_tip_px", "tip_clearance_mm"} <= out.keys()
     assert out["tip_shadow_gap_px"] < 3.0
+    # the resolved config beside the frame loads back into the same schema
+    from retnav.runinfo import load_run_config
+    from retnav.sim.config import RenderApp
+
+    assert out["config_file"] == "config.yaml"
+    assert load_run_config(tmp_path / "config.yaml", RenderApp) == load(
+        "render", ["eye=open_sky", "eye.seed=1", "tip.clearance_mm=0.05",
+                   f"output={tmp_path / 'f.png'}", "side_view=false"])
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["command"][1:] == ["eye=open_sky", "eye.seed=1", "tip.clearance_mm=0.05",
+                                  f"output={tmp_path / 'f.png'}", "side_view=false"]
 
 
 def test_bad_override_exits_with_a_clear_message(tmp_path):
@@ -40,4 +51,14 @@ def test_bad_override_exits_with_a_clear_message(tmp_path):
 
 def test_render_benchmark_runs_small():
     (row,) = run_benchmark("render", small=True)
+    assert json.loads(json.dumps(row)) == row
     assert row["benchmark"] == "render" and row["frames_per_s"] > 0
+    assert (row["width"], row["height"], row["n_frames"]) == (640, 480, 10)
+    per_kind = []
+    for kind in ("open_sky", "intact"):
+        med, p90 = row[f"ms_per_frame_median_{kind}"], row[f"ms_per_frame_p90_{kind}"]
+        assert 0 < med <= p90 + 1e-3 and row[f"background_rebuild_ms_median_{kind}"] > 0
+        # frames/s is 1 / the median frame time in ms (both rounded to 3 decimals)
+        assert abs(row[f"frames_per_s_{kind}"] - 1e3 / med) <= 1e-3 * 1e3 / med + 2e-3
+        per_kind.append(row[f"frames_per_s_{kind}"])
+    assert abs(row["frames_per_s"] - sum(per_kind) / 2) < 0.01  # the median of two kinds

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from simhelpers import make_world, place
 
+from retnav.configs import load
 from retnav.errors import ConfigError
 from retnav.sim.config import EyeConfig, intact_eye_config
 from retnav.sim.eye import Eye
@@ -86,5 +87,12 @@ def test_bad_eye_values_name_the_field(field, value):
     assert f"eye.{field}" in str(err.value) and repr(value) in str(err.value)
 
 
-def test_intact_defaults_are_valid():
-    intact_eye_config().validate()
+def test_intact_defaults_are_valid_and_match_the_yaml():
+    cfg = intact_eye_config()
+    cfg.validate()  # raises on a bad value
+    yaml_eye = load("render", ["eye=intact"]).eye
+    assert cfg.kind == yaml_eye.kind == "intact"
+    assert cfg.optics == yaml_eye.optics
+    assert cfg.incision_azimuth_deg == yaml_eye.incision_azimuth_deg
+    assert (cfg.light.intensity, cfg.light.ambient) == (yaml_eye.light.intensity,
+                                                        yaml_eye.light.ambient)
