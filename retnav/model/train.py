@@ -117,8 +117,18 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     if not trainer.is_global_zero:
         return {}
-    best = best_cb.best_model_path or best_cb.last_model_path
-    summary: dict[str, Any] = {
+    summary = _summary(app, trainer, best_cb.best_model_path or best_cb.last_model_path,
+                       wall, out, dm.cache.manifest)
+    best = summary["best_checkpoint"]
+    if app.export:
+        summary["artifact"] = str(export_run(app, best, dm.cache.manifest, summary["metrics"]))
+    write_train_summary(out, summary)
+    return summary
+
+
+def _summary(app: TrainApp, trainer: Any, best: str, wall: float, out: Path,
+             manifest: dict[str, Any]) -> dict[str, Any]:
+    return {
         "output_dir": str(out),
         "best_checkpoint": best,
         "epochs": int(trainer.current_epoch),
@@ -127,12 +137,8 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         "train_samples_per_s": round(trainer.global_step * app.data.batch_size / wall, 1)
         if wall > 0 else None,
         "metrics": _metrics(trainer),
-        "cache_manifest_digest": dm.cache.manifest.get("digest"),
+        "cache_manifest_digest": manifest.get("digest"),
     }
-    if app.export:
-        summary["artifact"] = str(export_run(app, best, dm.cache.manifest, summary["metrics"]))
-    write_train_summary(out, summary)
-    return summary
 
 
 def write_train_summary(output_dir: str | Path, summary: dict[str, Any]) -> None:
