@@ -281,65 +281,27 @@ class DDPSolver:
         gains = bool(getattr(problem, "uses_feedback", True))
         xs = problem.rollout(us)
         ev = problem.evaluate(xs, us)
-        kff = np.zeros((T, m))
-        Kfb = np.zeros((T, m, n))
+        kff, Kfb = np.zeros((T, m)), np.zeros((T, m, n))
         history: list[float] = []
-        status = "max_iter"
-        converged = False
-        accepted = 0
+        status, converged, accepted = "max_iter", False, 0
         if not ev.finite:
-            return DDPResult(
-                xs,
-                us,
-                kff,
-                Kfb,
-                ev,
-                0,
-                False,
-                "nonfinite",
-                (time.perf_counter() - t0) * 1e3,
-                history,
-            )
+            status = "nonfinite"
+            iters_max = 0
         for _ in range(iters_max):
-            lq = problem.lq_model(xs, us)
-            bwd = None
-            while reg <= opt.reg_max:
-                bwd = self._backward(lq, reg, gains)
-                if bwd is not None:
-                    break
-                reg = max(reg * opt.reg_factor, opt.reg_min)
+            bwd, reg = self._regularised_backward(problem.lq_model(xs, us), reg, gains)
             if bwd is None:
                 status = "regularisation_exhausted"
                 break
             kff, Kfb = bwd.kff, bwd.Kfb
-            if abs(bwd.d1) <= opt.tol_cost * (1.0 + abs(ev.cost)) and ev.eq_max <= opt.tol_eq:
+            if self._stationary(bwd, ev, 1.0):
                 converged, status = True, "converged"
                 break
-            # the l1 merit must decrease along the step: its slope is d1 - nu * |h|_1
-            if ev.eq_l1 > 0.0 and bwd.d1 > -0.5 * nu_merit * ev.eq_l1:
-                nu_merit = max(nu_merit, 2.0 * (bwd.d1 + 1e-12) / ev.eq_l1 + 1.0)
-            merit0 = ev.cost + nu_merit * ev.eq_l1
-            slope = bwd.d1 - nu_merit * ev.eq_l1
-            step_ok = False
-            for alpha in opt.line_search:
-                xs_t, us_t = problem.forward(xs, us, kff, Kfb, alpha, du_model=bwd.dus)
-                ev_t = problem.evaluate(xs_t, us_t)
-                if not ev_t.finite:
-                    continue
-                if ev.ineq_max == 0.0 and ev_t.ineq_max > 0.0:
-                    continue  # never leave the feasible set once inside it
-                merit_t = ev_t.cost + nu_merit * ev_t.eq_l1
-                if merit_t <= merit0 + opt.armijo * alpha * min(slope, 0.0) or (
-                    slope >= 0.0 and merit_t < merit0
-                ):
-                    step_ok = True
-                    break
-            if not step_ok:
+            nu_merit = merit_weight(nu_merit, bwd.d1, ev.eq_l1)
+            step = line_search(problem, xs, us, ev, bwd, nu_merit, opt)
+            if step is None:
                 # a tiny predicted decrease that the line search cannot realise is
                 # round-off: the trajectory is stationary
-                if abs(bwd.d1) <= 1e3 * opt.tol_cost * (1.0 + abs(ev.cost)) and (
-                    ev.eq_max <= opt.tol_eq
-                ):
+                if self._stationary(bwd, ev, 1e3):
                     converged, status = True, "converged"
                     break
                 reg = max(reg * opt.reg_factor, opt.reg_min)
@@ -347,21 +309,33 @@ class DDPSolver:
                     status = "line_search_failed"
                     break
                 continue
-            xs, us, ev = xs_t, us_t, ev_t
+            xs, us, ev, alpha = step
             accepted += 1
             history.append(ev.cost)
             reg = max(reg / opt.reg_factor, opt.reg_min) if alpha == 1.0 else reg
-        return DDPResult(
-            xs,
-            us,
-            kff,
-            Kfb,
-            ev,
-            accepted,
-            converged,
-            status,
-            (time.perf_counter() - t0) * 1e3,
-            history,
+        return DDPResult(xs, us, kff, Kfb, ev, accepted, converged, status,
+                         (time.perf_counter() - t0) * 1e3, history)
+
+    def _regularised_backward(
+        self, lq: LQModel, reg: float, gains: bool
+    ) -> tuple[_Backward | None, float]:
+        """The backward pass, raising the regularisation until it is PD (or past
+        ``reg_max``: then None). Returns (the pass or None, the regularisation used)."""
+        opt = self.options
+        bwd = None
+        while reg <= opt.reg_max:
+            bwd = self._backward(lq, reg, gains)
+            if bwd is not None:
+                break
+            reg = max(reg * opt.reg_factor, opt.reg_min)
+        return bwd, reg
+
+    def _stationary(self, bwd: _Backward, ev: Evaluation, factor: float) -> bool:
+        """Converged: predicted decrease |d1| <= factor tol_cost (1 + |J|) and the largest
+        equality residual <= tol_eq."""
+        opt = self.options
+        return abs(bwd.d1) <= factor * opt.tol_cost * (1.0 + abs(ev.cost)) and (
+            ev.eq_max <= opt.tol_eq
         )
 
     def feedback_gains(
@@ -431,155 +405,36 @@ class DDPSolver:
         """Riccati recursion on the constraint-reduced LQ problem; None when not PD.
 
         After substituting du = u0 + G dx + N z the stage has dynamics
-        dx' = (A + B G) dx + B N z + B u0 and an unconstrained quadratic cost in (dx, z).
-        The recursion runs over blocks of ``options.block_knots`` knots (each block one
-        stage whose control stacks the block's z), then recovers the per-knot gains by a
-        batched recursion inside every block from the block-boundary values: the same
-        exact solution with a fifth of the sequential (call-overhead-bound) steps.
+        dx' = (A + B G) dx + B N z + B u0 and an unconstrained quadratic cost in (dx, z)
+        (:func:`reduced_stage_model`). The recursion runs over blocks of
+        ``options.block_knots`` knots (:func:`condense_blocks`: each block one stage whose
+        control stacks the block's z; :func:`riccati_sweep`), then recovers the per-knot
+        gains by a batched recursion inside every block from the block-boundary values
+        (:func:`knot_gains`): the same exact solution with a fifth of the sequential
+        (call-overhead-bound) steps. :func:`lq_step_prediction` gives the model's step.
         """
-        A, B = lq.A, lq.B
-        T, n, m = B.shape
+        T, n, m = lq.B.shape
         u0, G, N = self._eliminate(lq)
-        r = m if N is None else N.shape[2]
-        n1 = n + 1
-        nm = n + m
-        d = n1 + r
-        # Homogeneous stage variables w = [dx; du; 1] = Th [dx; 1; z] with
-        # Th = [[I, 0, 0], [G, u0, N], [0, 1, 0]]; the stage cost 1/2 w^T Lh w with
-        # Lh = [[L, l], [l^T, 0]] becomes Th^T Lh Th in (dx, 1, z) and the dynamics
-        # [A B 0] Th = [A + B G | B u0 | B N]: three batched products instead of a dozen.
-        Th = np.zeros((T, nm + 1, d))
-        Th[:, :n, :n] = np.eye(n)
-        Th[:, nm, n] = 1.0
-        if N is None:
-            Th[:, n:nm, n1:] = np.eye(m)
-        else:
-            Th[:, n:nm, :n] = G
-            Th[:, n:nm, n] = u0
-            Th[:, n:nm, n1:] = N
-        Lh = np.zeros((T, nm + 1, nm + 1))
-        Lh[:, :n, :n] = lq.lxx[:T]
-        if lq.lux is not None:
-            Lh[:, n:nm, :n] = lq.lux
-            Lh[:, :n, n:nm] = np.swapaxes(lq.lux, 1, 2)
-        Lh[:, n:nm, n:nm] = lq.luu
-        Lh[:, :n, nm] = lq.lx[:T]
-        Lh[:, n:nm, nm] = lq.lu
-        # the blocks need a multiple of b stages: pad after the last with stages that keep
-        # the state (x' = x) and cost 1/2 |z|^2 (so z = 0): the optimum is unchanged
         bk = self.options.block_knots
         b = max(1, min((1 if gains else 5) if bk is None else bk, T))
-        nb = -(-T // b)
-        Tp = nb * b
-        Lt = np.zeros((Tp, d, d))
-        np.matmul(np.swapaxes(Th, 1, 2), Lh @ Th, out=Lt[:T])  # order [x | 1 | z]
-        zi = np.arange(n1, d)
-        if reg > 0.0:
-            Lt[:T, zi, zi] += reg
-        Lt[T:, zi, zi] = 1.0
-        # homogeneous dynamics [dx'; 1] = Fh [dx; 1; z], Fh = [[A + B G, B u0, B N], [0, 1, 0]]
-        Fh = np.zeros((Tp, n1, d))
-        Fh[:T, :n, :] = np.concatenate([A, B], axis=2) @ Th[:, :nm, :]
-        Fh[:T, n, n] = 1.0
-        Fh[T:, np.arange(n1), np.arange(n1)] = 1.0
-        Ltb = Lt.reshape(nb, b, d, d)
-        Fhb = Fh.reshape(nb, b, n1, d)
-        # block stages in Y = [dx_start; 1; z_0 .. z_{b-1}]: Ss[j] maps Y to [dx_j; 1]
-        dy = n1 + b * r
-        if b == 1:
-            S, C, Ss = Fh, Lt, []
-        else:
-            S = np.zeros((nb, n1, dy))
-            S[:, np.arange(n1), np.arange(n1)] = 1.0
-            C = np.zeros((nb, dy, dy))
-            M = np.zeros((nb, d, dy))
-            Ss = []
-            ri = np.arange(r)
-            for j in range(b):
-                Ss.append(S)
-                M[:, :n1, :] = S
-                if j:
-                    M[:, n1 + ri, n1 + (j - 1) * r + ri] = 0.0
-                M[:, n1 + ri, n1 + j * r + ri] = 1.0
-                C += np.swapaxes(M, 1, 2) @ (Ltb[:, j] @ M)
-                S = Fhb[:, j] @ M
-        ST = np.ascontiguousarray(np.swapaxes(S, 1, 2))
-        # homogeneous value function [[Vxx, Vx], [Vx^T, 2 v0]]: one matrix carries the
-        # Hessian, gradient and constant, so a block costs three products and one solve
-        Vh = np.zeros((n1, n1))
-        Vh[:n, :n] = lq.lxx[T]
-        Vh[:n, n] = lq.lx[T]
-        Vh[n, :n] = lq.lx[T]
-        Vs: list[np.ndarray] = [Vh] * (nb + 1)
-        sols: list[np.ndarray] = [Vh] * nb
-        posv = _dposv
-        # ndarray.dot and plain lists: this loop is pure call overhead
-        for i in range(nb - 1, -1, -1):
-            Qh = ST[i].dot(Vh.dot(S[i]))
-            Qh += C[i]
-            # LAPACK Cholesky solve: ~4x less call overhead than np.linalg.solve on these
-            # small systems, and info > 0 flags an indefinite Qzz (no descent direction)
-            _, sb, info = posv(Qh[n1:, n1:], Qh[n1:, :n1])  # Z = -sb [dx; 1]
-            if info != 0:
-                return None
-            sols[i] = sb
-            Vh = Qh[:n1, :n1] - Qh[:n1, n1:].dot(sb)
-            Vs[i] = Vh
-        solb = np.array(sols)  # (nb, b r, n1)
-        if not np.isfinite(solb).all():
+        Lt, Fh = reduced_stage_model(lq, u0, G, N, reg, b)
+        S, C, Ss = condense_blocks(Lt, Fh, b, n + 1)
+        sweep = riccati_sweep(S, C, lq.lxx[T], lq.lx[T])
+        if sweep is None:
             return None
-        # per-knot gains: the same recursion inside all blocks at once, from the values at
-        # the block ends (Bellman: it reproduces the block policy knot by knot); skipped
-        # when the caller only needs the model step (then k and K are returned as zeros)
-        if not gains:
-            solk = None
-        elif b == 1:
-            solk = solb
-        else:
-            V = np.array(Vs[1:])
-            solk = np.empty((nb, b, r, n1))
-            for j in range(b - 1, -1, -1):
-                F = Fhb[:, j]
-                Qh = np.swapaxes(F, 1, 2) @ (V @ F)
-                Qh += Ltb[:, j]
-                sk = np.linalg.solve(Qh[:, n1:, n1:], Qh[:, n1:, :n1])
-                solk[:, j] = sk
-                V = Qh[:, :n1, :n1] - Qh[:, :n1, n1:] @ sk
-            solk = solk.reshape(Tp, r, n1)[:T]
-            if not np.isfinite(solk).all():
+        solb, Vs = sweep
+        # the per-knot gains are skipped when the caller only needs the model step (then k
+        # and K are returned as zeros)
+        solk = None
+        if gains:
+            solk = solb if b == 1 else knot_gains(Lt, Fh, Vs, b, T)
+            if solk is None:
                 return None
         if solk is None:
             kff, Kfb = np.zeros((T, m)), np.zeros((T, m, n))
         else:
-            Kz = -solk[:, :, :n]
-            kz = -solk[:, :, n]
-            if N is None:
-                kff, Kfb = kz, Kz
-            else:
-                kff = u0 + (N @ kz[:, :, None])[:, :, 0]
-                Kfb = G + N @ Kz
-        # predicted change from a linear rollout of the LQ model under the new policy:
-        # block starts sequentially ([dx'; 1] = (S_x - S_z sb) [dx; 1]), knots in batch
-        Mb = S[:, :, :n1] - S[:, :, n1:] @ solb
-        dh = np.zeros(n1)
-        dh[n] = 1.0
-        starts = [dh]
-        for i in range(nb):
-            dh = Mb[i].dot(dh)
-            starts.append(dh)
-        Xs = np.array(starts)
-        Yv = np.empty((nb, dy))
-        Yv[:, :n1] = Xs[:nb]
-        Yv[:, n1:] = -(solb @ Xs[:nb, :, None])[:, :, 0]
-        if b == 1:
-            Xk = Xs[:nb]
-        else:
-            Xk = (np.stack(Ss, axis=1) @ Yv[:, None, :, None]).reshape(Tp, n1)
-        dxs = np.empty((T + 1, n))
-        dxs[:T] = Xk[:T, :n]
-        dxs[T] = Xk[T, :n] if T < Tp else Xs[nb, :n]
-        zs = Yv[:, n1:].reshape(Tp, r)[:T]
-        dus = zs if N is None else u0 + (G @ dxs[:T, :, None] + N @ zs[:, :, None])[:, :, 0]
+            kff, Kfb = _control_gains(solk, u0, G, N)
+        dxs, dus = lq_step_prediction(S, Ss, solb, u0, G, N, T)
         # the model change of a step alpha is alpha d1 + alpha^2/2 d2; the line search and
         # the convergence test only need the slope d1
         d1 = float(np.vdot(lq.lx, dxs) + np.vdot(lq.lu, dus))
@@ -588,6 +443,315 @@ class DDPSolver:
         if N is None and d1 > 0.0:
             return None  # not a descent direction: regularise more
         return _Backward(kff, Kfb, d1, dus)
+
+
+def merit_weight(nu: float, d1: float, eq_l1: float) -> float:
+    """The l1 merit's penalty nu (cost per problem unit), raised so that the step is a
+    descent direction of ``J + nu |h|_1``: its slope d1 - nu |h|_1 must be negative.
+
+    Args:
+        nu: the current penalty; d1: the step's predicted first-order cost change;
+        eq_l1: the current sum of absolute equality residuals.
+    """
+    if eq_l1 > 0.0 and d1 > -0.5 * nu * eq_l1:
+        return max(nu, 2.0 * (d1 + 1e-12) / eq_l1 + 1.0)
+    return nu
+
+
+def line_search(
+    problem: DDPProblem,
+    xs: Any,
+    us: np.ndarray,
+    ev: Evaluation,
+    bwd: _Backward,
+    nu: float,
+    opt: DDPOptions,
+) -> tuple[Any, np.ndarray, Evaluation, float] | None:
+    """Backtracking Armijo line search on the l1 merit ``J + nu |h|_1``.
+
+    Tries ``opt.line_search``'s step sizes in order on the closed-loop forward pass; never
+    accepts a non-finite trajectory, nor one that leaves the feasible set once inside it.
+
+    Args:
+        problem: the problem; xs, us (T, m): the current trajectory; ev: its evaluation;
+        bwd: the backward pass (gains, slope d1, model step); nu: the merit's penalty.
+
+    Returns:
+        (xs, us (T, m), evaluation, alpha) of the accepted step, or None.
+    """
+    merit0 = ev.cost + nu * ev.eq_l1
+    slope = bwd.d1 - nu * ev.eq_l1
+    for alpha in opt.line_search:
+        xs_t, us_t = problem.forward(xs, us, bwd.kff, bwd.Kfb, alpha, du_model=bwd.dus)
+        ev_t = problem.evaluate(xs_t, us_t)
+        if not ev_t.finite:
+            continue
+        if ev.ineq_max == 0.0 and ev_t.ineq_max > 0.0:
+            continue  # never leave the feasible set once inside it
+        merit_t = ev_t.cost + nu * ev_t.eq_l1
+        if merit_t <= merit0 + opt.armijo * alpha * min(slope, 0.0) or (
+            slope >= 0.0 and merit_t < merit0
+        ):
+            return xs_t, us_t, ev_t, alpha
+    return None
+
+
+def reduced_stage_model(
+    lq: LQModel,
+    u0: np.ndarray,
+    G: np.ndarray,
+    N: np.ndarray | None,
+    reg: float,
+    b: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The stage model in the reduced, homogeneous variables y = [dx; 1; z], padded.
+
+    With du = u0 + G dx + N z (z free: the constraint-null-space control), the stage cost is
+    1/2 y^T Lt y and the dynamics [dx'; 1] = Fh y.
+
+    Args:
+        lq: the LQ model (T knots, state dimension n, control m).
+        u0: (T, m), G: (T, m, n), N: (T, m, r) or None (r = m): :meth:`DDPSolver._eliminate`.
+        reg: Levenberg-Marquardt term added to the z block of the cost Hessian (>= 0).
+        b: block length; the model is padded to a multiple Tp of b with stages that keep
+            the state (x' = x) and cost 1/2 |z|^2 (so z = 0): the optimum is unchanged.
+
+    Returns:
+        (Lt (Tp, d, d), Fh (Tp, n + 1, d)) with d = n + 1 + r.
+    """
+    A, B = lq.A, lq.B
+    T, n, m = B.shape
+    r = m if N is None else N.shape[2]
+    n1, nm = n + 1, n + m
+    d = n1 + r
+    # Homogeneous stage variables w = [dx; du; 1] = Th [dx; 1; z] with
+    # Th = [[I, 0, 0], [G, u0, N], [0, 1, 0]]; the stage cost 1/2 w^T Lh w with
+    # Lh = [[L, l], [l^T, 0]] becomes Th^T Lh Th in (dx, 1, z) and the dynamics
+    # [A B 0] Th = [A + B G | B u0 | B N]: three batched products instead of a dozen.
+    Th = np.zeros((T, nm + 1, d))
+    Th[:, :n, :n] = np.eye(n)
+    Th[:, nm, n] = 1.0
+    if N is None:
+        Th[:, n:nm, n1:] = np.eye(m)
+    else:
+        Th[:, n:nm, :n] = G
+        Th[:, n:nm, n] = u0
+        Th[:, n:nm, n1:] = N
+    Lh = np.zeros((T, nm + 1, nm + 1))
+    Lh[:, :n, :n] = lq.lxx[:T]
+    if lq.lux is not None:
+        Lh[:, n:nm, :n] = lq.lux
+        Lh[:, :n, n:nm] = np.swapaxes(lq.lux, 1, 2)
+    Lh[:, n:nm, n:nm] = lq.luu
+    Lh[:, :n, nm] = lq.lx[:T]
+    Lh[:, n:nm, nm] = lq.lu
+    Tp = -(-T // b) * b
+    Lt = np.zeros((Tp, d, d))
+    np.matmul(np.swapaxes(Th, 1, 2), Lh @ Th, out=Lt[:T])  # order [x | 1 | z]
+    zi = np.arange(n1, d)
+    if reg > 0.0:
+        Lt[:T, zi, zi] += reg
+    Lt[T:, zi, zi] = 1.0
+    # homogeneous dynamics [dx'; 1] = Fh [dx; 1; z], Fh = [[A + B G, B u0, B N], [0, 1, 0]]
+    Fh = np.zeros((Tp, n1, d))
+    Fh[:T, :n, :] = np.concatenate([A, B], axis=2) @ Th[:, :nm, :]
+    Fh[:T, n, n] = 1.0
+    Fh[T:, np.arange(n1), np.arange(n1)] = 1.0
+    return Lt, Fh
+
+
+def condense_blocks(
+    Lt: np.ndarray, Fh: np.ndarray, b: int, n1: int
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Condensation: ``b`` consecutive stages into one block stage.
+
+    A block's variables are Y = [dx_start; 1; z_0 .. z_{b-1}] (dy = n1 + b r).
+
+    Args:
+        Lt: (Tp, d, d) stage costs, Fh: (Tp, n1, d) stage dynamics
+            (:func:`reduced_stage_model`), Tp a multiple of b, d = n1 + r.
+        b: block length (1: no condensation, the textbook per-knot recursion).
+        n1: n + 1 (the homogeneous state's dimension).
+
+    Returns:
+        (S (nb, n1, dy): block dynamics [dx_end; 1] = S Y, C (nb, dy, dy): block cost
+        1/2 Y^T C Y, Ss: b arrays (nb, n1, dy), Ss[j] mapping Y to [dx_j; 1], empty for
+        b = 1 where S, C are Fh, Lt themselves).
+    """
+    if b == 1:
+        return Fh, Lt, []
+    Tp, d = Lt.shape[0], Lt.shape[1]
+    nb, r = Tp // b, d - n1
+    Ltb = Lt.reshape(nb, b, d, d)
+    Fhb = Fh.reshape(nb, b, n1, d)
+    dy = n1 + b * r
+    S = np.zeros((nb, n1, dy))
+    S[:, np.arange(n1), np.arange(n1)] = 1.0
+    C = np.zeros((nb, dy, dy))
+    M = np.zeros((nb, d, dy))
+    Ss = []
+    ri = np.arange(r)
+    for j in range(b):
+        Ss.append(S)
+        M[:, :n1, :] = S
+        if j:
+            M[:, n1 + ri, n1 + (j - 1) * r + ri] = 0.0
+        M[:, n1 + ri, n1 + j * r + ri] = 1.0
+        C += np.swapaxes(M, 1, 2) @ (Ltb[:, j] @ M)
+        S = Fhb[:, j] @ M
+    return S, C, Ss
+
+
+def riccati_sweep(
+    S: np.ndarray, C: np.ndarray, lxx_T: np.ndarray, lx_T: np.ndarray
+) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """The backward Riccati step over block stages; None when a Qzz is not PD.
+
+    The value function is kept homogeneous, Vh = [[Vxx, Vx], [Vx^T, 2 v0]] (n1, n1): one
+    matrix carries the Hessian, gradient and constant, so a block costs three products and
+    one Cholesky solve.
+
+    Args:
+        S: (nb, n1, dy) block dynamics; C: (nb, dy, dy) block costs (:func:`condense_blocks`).
+        lxx_T: (n, n) terminal cost Hessian; lx_T: (n,) terminal cost gradient.
+
+    Returns:
+        (solb (nb, dy - n1, n1): the block policy Z = -solb [dx; 1], Vs: nb + 1 value
+        matrices (n1, n1), Vs[i] at the start of block i, Vs[nb] the terminal one).
+    """
+    nb, n1 = S.shape[0], S.shape[1]
+    n = n1 - 1
+    ST = np.ascontiguousarray(np.swapaxes(S, 1, 2))
+    Vh = np.zeros((n1, n1))
+    Vh[:n, :n] = lxx_T
+    Vh[:n, n] = lx_T
+    Vh[n, :n] = lx_T
+    Vs: list[np.ndarray] = [Vh] * (nb + 1)
+    sols: list[np.ndarray] = [Vh] * nb
+    posv = _dposv
+    # ndarray.dot and plain lists: this loop is pure call overhead
+    for i in range(nb - 1, -1, -1):
+        Qh = ST[i].dot(Vh.dot(S[i]))
+        Qh += C[i]
+        # LAPACK Cholesky solve: ~4x less call overhead than np.linalg.solve on these
+        # small systems, and info > 0 flags an indefinite Qzz (no descent direction)
+        _, sb, info = posv(Qh[n1:, n1:], Qh[n1:, :n1])  # Z = -sb [dx; 1]
+        if info != 0:
+            return None
+        sols[i] = sb
+        Vh = Qh[:n1, :n1] - Qh[:n1, n1:].dot(sb)
+        Vs[i] = Vh
+    solb = np.array(sols)  # (nb, b r, n1)
+    if not np.isfinite(solb).all():
+        return None
+    return solb, Vs
+
+
+def knot_gains(
+    Lt: np.ndarray, Fh: np.ndarray, Vs: list[np.ndarray], b: int, T: int
+) -> np.ndarray | None:
+    """Per-knot policies z_k = -solk_k [dx_k; 1] from the block-boundary values.
+
+    The same recursion inside all blocks at once, from the values at the block ends
+    (Bellman: it reproduces the block policy knot by knot).
+
+    Args:
+        Lt: (Tp, d, d), Fh: (Tp, n1, d): :func:`reduced_stage_model`.
+        Vs: the block-start values of :func:`riccati_sweep` (nb + 1 arrays (n1, n1)).
+        b: block length (> 1; for b = 1 the block policy is the knot policy); T: knots
+            (<= Tp).
+
+    Returns:
+        solk (T, r, n1), or None when it is not finite.
+    """
+    n1 = Fh.shape[1]
+    Tp, d = Lt.shape[0], Lt.shape[1]
+    nb, r = Tp // b, d - n1
+    Ltb = Lt.reshape(nb, b, d, d)
+    Fhb = Fh.reshape(nb, b, n1, d)
+    V = np.array(Vs[1:])
+    solk = np.empty((nb, b, r, n1))
+    for j in range(b - 1, -1, -1):
+        F = Fhb[:, j]
+        Qh = np.swapaxes(F, 1, 2) @ (V @ F)
+        Qh += Ltb[:, j]
+        sk = np.linalg.solve(Qh[:, n1:, n1:], Qh[:, n1:, :n1])
+        solk[:, j] = sk
+        V = Qh[:, :n1, :n1] - Qh[:, :n1, n1:] @ sk
+    solk = solk.reshape(Tp, r, n1)[:T]
+    if not np.isfinite(solk).all():
+        return None
+    return solk
+
+
+def _control_gains(
+    solk: np.ndarray, u0: np.ndarray, G: np.ndarray, N: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The knot policies in the original controls: du = kff + Kfb dx.
+
+    Args:
+        solk: (T, r, n1) knot policies z = -solk [dx; 1] (:func:`knot_gains`).
+        u0: (T, m), G: (T, m, n), N: (T, m, r) or None: the elimination's terms.
+
+    Returns:
+        (kff (T, m), Kfb (T, m, n)).
+    """
+    n = solk.shape[2] - 1
+    Kz = -solk[:, :, :n]
+    kz = -solk[:, :, n]
+    if N is None:
+        return kz, Kz
+    return u0 + (N @ kz[:, :, None])[:, :, 0], G + N @ Kz
+
+
+def lq_step_prediction(
+    S: np.ndarray,
+    Ss: list[np.ndarray],
+    solb: np.ndarray,
+    u0: np.ndarray,
+    G: np.ndarray,
+    N: np.ndarray | None,
+    T: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A linear rollout of the LQ model under the new policy from dx_0 = 0 (a full step).
+
+    Block starts run sequentially ([dx'; 1] = (S_x - S_z solb) [dx; 1]), the knots inside
+    the blocks in one batch.
+
+    Args:
+        S: (nb, n1, dy) block dynamics and Ss (b arrays (nb, n1, dy), empty for b = 1):
+            :func:`condense_blocks`; solb: (nb, dy - n1, n1) block policies
+            (:func:`riccati_sweep`); u0, G, N: the elimination's terms; T: knots.
+
+    Returns:
+        (dxs (T + 1, n) state changes, dus (T, m) control changes).
+    """
+    nb, n1, dy = S.shape
+    n = n1 - 1
+    b = max(1, len(Ss))
+    r = (dy - n1) // b
+    Tp = nb * b
+    Mb = S[:, :, :n1] - S[:, :, n1:] @ solb
+    dh = np.zeros(n1)
+    dh[n] = 1.0
+    starts = [dh]
+    for i in range(nb):
+        dh = Mb[i].dot(dh)
+        starts.append(dh)
+    Xs = np.array(starts)
+    Yv = np.empty((nb, dy))
+    Yv[:, :n1] = Xs[:nb]
+    Yv[:, n1:] = -(solb @ Xs[:nb, :, None])[:, :, 0]
+    if b == 1:
+        Xk = Xs[:nb]
+    else:
+        Xk = (np.stack(Ss, axis=1) @ Yv[:, None, :, None]).reshape(Tp, n1)
+    dxs = np.empty((T + 1, n))
+    dxs[:T] = Xk[:T, :n]
+    dxs[T] = Xk[T, :n] if T < Tp else Xs[nb, :n]
+    zs = Yv[:, n1:].reshape(Tp, r)[:T]
+    dus = zs if N is None else u0 + (G @ dxs[:T, :, None] + N @ zs[:, :, None])[:, :, 0]
+    return dxs, dus
 
 
 def shift_controls(us: np.ndarray, steps: float = 1.0, fill: str = "last") -> np.ndarray:
