@@ -92,6 +92,110 @@ def unconstrained_problem(config: NavigationConfig | None = None) -> NavigationP
     return NavigationProblem(config or NavigationConfig(), x0, sc["goal"] + [0, 0, 0.05])
 
 
+class _ComparisonTerms:
+    """Costs, barriers and dynamics of the comparison problem on the state x = (p, v, w) (9,)
+    mm, mm/s, rad/s and controls u = (a_v, a_w) (6,) mm/s^2, rad/s^2, written independently
+    of NavigationProblem's batched code (one knot at a time)."""
+
+    def __init__(self, prob: NavigationProblem) -> None:
+        cfg, w, dt = prob.config, prob.config.weights, prob.dt
+        h = 0.5 * dt * dt
+        self.mu = dt * cfg.barrier_mu_limits
+        self.dl, self.r0 = cfg.barrier_delta_limits, cfg.barrier_range_limits
+        self.Fx = np.eye(9)
+        self.Fx[0:3, 3:6] = dt * np.eye(3)
+        self.Fu = np.zeros((9, 6))
+        self.Fu[0:3, 0:3] = h * np.eye(3)
+        self.Fu[3:6, 0:3] = dt * np.eye(3)
+        self.Fu[6:9, 3:6] = dt * np.eye(3)
+        self.wu = dt * np.array([w.w_accel] * 3 + [w.w_angular_accel] * 3)
+        self.w_run = np.repeat([dt * w.w_track, dt * w.w_velocity, dt * w.w_angular_velocity], 3)
+        self.w_term = np.repeat([w.w_goal, w.w_terminal_velocity,
+                                 w.w_terminal_angular_velocity], 3)
+        self.ref = np.concatenate([prob.goal, np.zeros(6)])
+        self.lims = ((slice(3, 6), cfg.v_max_mm_s), (slice(6, 9), cfg.w_max_rad_s))
+        self.ulims = ((slice(0, 3), cfg.a_max_mm_s2), (slice(3, 6), cfg.alpha_max_rad_s2))
+        self.Lxu0 = np.zeros((9, 6))
+
+    def norm_barrier(self, z: np.ndarray, lim: float, diff: bool) -> tuple[float, Any, Any]:
+        """mu B(1 - |z|^2 / lim^2) and, with diff, its gradient (3,) and Hessian (3, 3)."""
+        b, db, ddb = relaxed_log_barrier_scalar(1.0 - float(z @ z) / lim**2, self.dl, self.r0)
+        if not diff:
+            return self.mu * b, None, None
+        ds = -2.0 * z / lim**2
+        mu = self.mu
+        return (mu * b, mu * db * ds, mu * (ddb * np.outer(ds, ds) - 2.0 * db / lim**2 * np.eye(3)))
+
+    def state_terms(self, x: np.ndarray, terminal: bool, first: bool, diff: bool):
+        """State cost (and gradient (9,), Hessian (9, 9) with diff) of one node."""
+        wx = self.w_term if terminal else self.w_run
+        e = x - self.ref
+        c = 0.5 * float(wx @ (e * e))
+        g = wx * e if diff else None
+        H = np.diag(wx) if diff else None
+        if not first:  # barriers on states 1..T, as NavigationProblem
+            for sl, lim in self.lims:
+                bc, bg, bH = self.norm_barrier(x[sl], lim, diff)
+                c += bc
+                if diff:
+                    g[sl] += bg
+                    H[sl, sl] += bH
+        return c, g, H
+
+    def control_terms(self, u: np.ndarray, diff: bool):
+        """Control cost (and gradient (6,), Hessian (6, 6) with diff) of one knot."""
+        c = 0.5 * float(self.wu @ (u * u))
+        g = self.wu * u if diff else None
+        H = np.diag(self.wu) if diff else None
+        for sl, lim in self.ulims:
+            bc, bg, bH = self.norm_barrier(u[sl], lim, diff)
+            c += bc
+            if diff:
+                g[sl] += bg
+                H[sl, sl] += bH
+        return c, g, H
+
+
+def _crocoddyl_model_class(crocoddyl: Any, terms: _ComparisonTerms) -> type:
+    """A crocoddyl action model class over :class:`_ComparisonTerms` (one knot or the
+    terminal node, state (p, v, w))."""
+
+    class Model(crocoddyl.ActionModelAbstract):
+        def __init__(self, terminal: bool, first: bool) -> None:
+            crocoddyl.ActionModelAbstract.__init__(
+                self, crocoddyl.StateVector(9), 0 if terminal else 6
+            )
+            self.terminal, self.first = terminal, first
+
+        def calc(self, data: Any, x: np.ndarray, u: np.ndarray | None = None) -> None:
+            """Next state and cost."""
+            c = terms.state_terms(x, self.terminal, self.first, False)[0]
+            if self.terminal or u is None:
+                data.xnext = x
+                data.cost = c
+                return
+            data.xnext = terms.Fx @ x + terms.Fu @ u
+            data.cost = c + terms.control_terms(u, False)[0]
+
+        def calcDiff(  # noqa: N802 (crocoddyl's name)
+            self, data: Any, x: np.ndarray, u: np.ndarray | None = None
+        ) -> None:
+            """Dynamics Jacobians and cost derivatives."""
+            _, g, H = terms.state_terms(x, self.terminal, self.first, True)
+            data.Lx = g
+            data.Lxx = H
+            if self.terminal or u is None:
+                return
+            _, gu, Hu = terms.control_terms(u, True)
+            data.Fx = terms.Fx
+            data.Fu = terms.Fu
+            data.Lu = gu
+            data.Luu = Hu
+            data.Lxu = terms.Lxu0
+
+    return Model
+
+
 def build_crocoddyl_problem(prob: NavigationProblem) -> Any:
     """crocoddyl.ShootingProblem equal to ``prob`` (which must have no RCM and no retina).
 
@@ -103,97 +207,7 @@ def build_crocoddyl_problem(prob: NavigationProblem) -> Any:
 
     if prob.p_s is not None or prob.chance is not None:
         raise ValueError("build_crocoddyl_problem needs a problem without RCM and retina")
-    cfg, w, dt = prob.config, prob.config.weights, prob.dt
-    h = 0.5 * dt * dt
-    goal = prob.goal
-    mu = dt * cfg.barrier_mu_limits
-    dl, r0 = cfg.barrier_delta_limits, cfg.barrier_range_limits
-    Fx = np.eye(9)
-    Fx[0:3, 3:6] = dt * np.eye(3)
-    Fu = np.zeros((9, 6))
-    Fu[0:3, 0:3] = h * np.eye(3)
-    Fu[3:6, 0:3] = dt * np.eye(3)
-    Fu[6:9, 3:6] = dt * np.eye(3)
-
-    eye3 = np.eye(3)
-    wu = dt * np.array([w.w_accel] * 3 + [w.w_angular_accel] * 3)
-    w_run = np.repeat([dt * w.w_track, dt * w.w_velocity, dt * w.w_angular_velocity], 3)
-    w_term = np.repeat([w.w_goal, w.w_terminal_velocity, w.w_terminal_angular_velocity], 3)
-    ref = np.concatenate([goal, np.zeros(6)])
-    lims = ((slice(3, 6), cfg.v_max_mm_s), (slice(6, 9), cfg.w_max_rad_s))
-    ulims = ((slice(0, 3), cfg.a_max_mm_s2), (slice(3, 6), cfg.alpha_max_rad_s2))
-    Lxu0 = np.zeros((9, 6))
-
-    def norm_barrier(z: np.ndarray, lim: float, diff: bool) -> tuple[float, Any, Any]:
-        """mu B(1 - |z|^2 / lim^2) and, with diff, its gradient (3,) and Hessian (3, 3)."""
-        b, db, ddb = relaxed_log_barrier_scalar(1.0 - float(z @ z) / lim**2, dl, r0)
-        if not diff:
-            return mu * b, None, None
-        ds = -2.0 * z / lim**2
-        return (mu * b, mu * db * ds, mu * (ddb * np.outer(ds, ds) - 2.0 * db / lim**2 * eye3))
-
-    class Model(crocoddyl.ActionModelAbstract):
-        """One knot (or the terminal node) of the comparison problem, state (p, v, w)."""
-
-        def __init__(self, terminal: bool, first: bool) -> None:
-            crocoddyl.ActionModelAbstract.__init__(
-                self, crocoddyl.StateVector(9), 0 if terminal else 6
-            )
-            self.terminal, self.first = terminal, first
-            self.wx = w_term if terminal else w_run
-
-        def _state_terms(self, x: np.ndarray, diff: bool):
-            e = x - ref
-            c = 0.5 * float(self.wx @ (e * e))
-            g = self.wx * e if diff else None
-            H = np.diag(self.wx) if diff else None
-            if not self.first:  # barriers on states 1..T, as NavigationProblem
-                for sl, lim in lims:
-                    bc, bg, bH = norm_barrier(x[sl], lim, diff)
-                    c += bc
-                    if diff:
-                        g[sl] += bg
-                        H[sl, sl] += bH
-            return c, g, H
-
-        def _control_terms(self, u: np.ndarray, diff: bool):
-            c = 0.5 * float(wu @ (u * u))
-            g = wu * u if diff else None
-            H = np.diag(wu) if diff else None
-            for sl, lim in ulims:
-                bc, bg, bH = norm_barrier(u[sl], lim, diff)
-                c += bc
-                if diff:
-                    g[sl] += bg
-                    H[sl, sl] += bH
-            return c, g, H
-
-        def calc(self, data: Any, x: np.ndarray, u: np.ndarray | None = None) -> None:
-            """Next state and cost."""
-            c = self._state_terms(x, False)[0]
-            if self.terminal or u is None:
-                data.xnext = x
-                data.cost = c
-                return
-            data.xnext = Fx @ x + Fu @ u
-            data.cost = c + self._control_terms(u, False)[0]
-
-        def calcDiff(  # noqa: N802 (crocoddyl's name)
-            self, data: Any, x: np.ndarray, u: np.ndarray | None = None
-        ) -> None:
-            """Dynamics Jacobians and cost derivatives."""
-            _, g, H = self._state_terms(x, True)
-            data.Lx = g
-            data.Lxx = H
-            if self.terminal or u is None:
-                return
-            _, gu, Hu = self._control_terms(u, True)
-            data.Fx = Fx
-            data.Fu = Fu
-            data.Lu = gu
-            data.Luu = Hu
-            data.Lxu = Lxu0
-
+    Model = _crocoddyl_model_class(crocoddyl, _ComparisonTerms(prob))
     x0 = np.concatenate([prob.x0.p, prob.x0.v, prob.x0.w])
     running = [Model(False, k == 0) for k in range(prob.n_knots)]
     return crocoddyl.ShootingProblem(x0, running, Model(True, False))

@@ -3,7 +3,13 @@
 Pure numerics (numpy/scipy); knows nothing of the simulator. See docs/control.md.
 """
 
-from retnav.control.baselines import NoChanceMPC, OpenSkyConfig, OpenSkyController
+from retnav.control.baselines import (
+    CONTROLLER_KINDS,
+    NoChanceMPC,
+    OpenSkyConfig,
+    OpenSkyController,
+    make_controller,
+)
 from retnav.control.constraints import (
     ChanceConstraintLike,
     EllipsoidLevelConstraint,
@@ -29,6 +35,7 @@ from retnav.control.problem import (
 )
 
 __all__ = [
+    "CONTROLLER_KINDS",
     "ChanceConstraintLike",
     "CostWeights",
     "DDPOptions",
@@ -38,6 +45,7 @@ __all__ = [
     "Evaluation",
     "LQModel",
     "LinearQuadraticProblem",
+    "make_controller",
     "MPCCommand",
     "MPCConfig",
     "MPCController",

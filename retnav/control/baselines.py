@@ -17,6 +17,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, replace
+from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
@@ -25,8 +26,15 @@ from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.control.problem import NavigationProblem, project_control
 from retnav.dynamics import TipDynamics, TipState, so3_log
 from retnav.errors import ConfigError, ControlError
+from retnav.validate import positive
 
-__all__ = ["NoChanceMPC", "OpenSkyConfig", "OpenSkyController"]
+__all__ = [
+    "CONTROLLER_KINDS",
+    "NoChanceMPC",
+    "OpenSkyConfig",
+    "OpenSkyController",
+    "make_controller",
+]
 
 log = logging.getLogger(__name__)
 
@@ -57,9 +65,7 @@ class OpenSkyConfig(MPCConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in ("switch_distance_mm", "approach_speed_mm_s", "approach_gain_per_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "a positive finite number")
+            positive(name, getattr(self, name))
         if self.approach_speed_mm_s > self.v_max_mm_s:
             raise ConfigError(
                 "approach_speed_mm_s",
@@ -112,7 +118,7 @@ class OpenSkyController:
         self._plan = None
 
     def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
-        (log.warning if status == "safe_stop" else log.info)("open-sky %s: %s", status, reason)
+        (log.warning if status == "safe_stop" else log.debug)("open-sky %s: %s", status, reason)
         self._done = MPCCommand(
             u=self.config.stop_command(state), done=True, reason=reason, status=status
         )
@@ -255,3 +261,36 @@ class OpenSkyController:
             iterations=res.iterations,
             rcm_residual_mm=res.evaluation.eq_max,
         )
+
+
+#: The controllers a protocol can name (``protocol.controller``).
+CONTROLLER_KINDS = ("mpc", "no_cc", "open_sky", "open_sky_no_cc")
+
+
+def make_controller(
+    kind: str, config: MPCConfig, approach_speed_mm_s: float = 1.0
+) -> MPCController | OpenSkyController:
+    """The controller of a protocol, from one :class:`MPCConfig`.
+
+    Args:
+        kind: ``mpc`` (chance-constrained MPC), ``no_cc`` (MPC without the chance
+            constraint), ``open_sky`` (straight line to 2 mm, then one DDP plan, with the
+            chance constraint) or ``open_sky_no_cc``.
+        config: the MPC settings; the open-sky scheme reuses them for its one plan (it never
+            re-plans, so the funnel does not apply to it).
+        approach_speed_mm_s: the open-sky straight-line speed, mm/s (capped at
+            ``config.v_max_mm_s``).
+
+    Raises:
+        ConfigError: an unknown ``kind``.
+    """
+    if kind == "mpc":
+        return MPCController(replace(config, use_chance_constraint=True))
+    if kind == "no_cc":
+        return NoChanceMPC(config)
+    if kind in ("open_sky", "open_sky_no_cc"):
+        fields = {f.name: getattr(config, f.name) for f in dataclass_fields(MPCConfig)}
+        fields.update(use_chance_constraint=kind == "open_sky",
+                      approach_speed_mm_s=min(approach_speed_mm_s, config.v_max_mm_s))
+        return OpenSkyController(OpenSkyConfig(**fields))
+    raise ConfigError("protocol.controller", kind, "one of " + ", ".join(CONTROLLER_KINDS))

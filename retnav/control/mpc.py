@@ -16,6 +16,13 @@ acceleration that brings v and w to zero over one period, limited radially to th
 acceleration limits as the robot limits it) with the reason in the command and a warning in
 the log; the ``max_duration_s`` time-out stops the same way. Once done, the controller keeps
 returning the zero-velocity command for whatever state it is given (apply it until at rest).
+
+Goal shaping (options of :class:`MPCConfig`, off by default):
+    * the funnel: the goal handed to the plan is raised by ``funnel_slope`` times the
+      predicted XY distance beyond ``funnel_tolerance_mm``, at most ``funnel_height_mm``, so
+      the tip aligns over the goal before it descends into the stop zone;
+    * the running pull ``weights.w_track``: a running cost toward the goal, so a receding
+      horizon arrives early instead of always planning to arrive at its end.
 """
 
 from __future__ import annotations
@@ -32,18 +39,11 @@ from retnav.control.ddp import DDPOptions, DDPResult, DDPSolver, shift_controls
 from retnav.control.problem import NavigationConfig, NavigationProblem, project_control
 from retnav.dynamics import TipState
 from retnav.errors import ConfigError, ControlError
+from retnav.validate import integer, nonneg, number, positive
 
 __all__ = ["MPCConfig", "MPCCommand", "MPCController", "zero_velocity_command"]
 
 log = logging.getLogger(__name__)
-
-
-def _check_pos(name: str, v: object, allow_zero: bool = False) -> None:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    if not ok or (v < 0 if allow_zero else v <= 0):
-        raise ConfigError(
-            name, v, "a finite number >= 0" if allow_zero else "a positive finite number"
-        )
 
 
 @dataclass
@@ -74,6 +74,19 @@ class MPCConfig(NavigationConfig):
             the next period re-plans from a cold start. 1 = stop at the first failure.
         max_ineq_violation: a plan whose worst inequality slack is below minus this triggers a
             safe stop (mm for the retina, fraction of the limit for velocities/accelerations).
+        funnel_slope: the funnel over the goal (see :meth:`MPCController.shaped_goal`): the
+            goal handed to the plan is raised along ``hover_direction`` by this times the
+            predicted XY distance beyond ``funnel_tolerance_mm`` (mm per mm), so the tip aligns
+            over the goal before it may enter the stop zone, instead of stopping on the
+            diagonal as soon as a stop condition holds. 0 (default) = the plain goal.
+        funnel_height_mm: the funnel's rim: the most the goal is raised, mm.
+        funnel_tolerance_mm: XY distance inside which the funnel is flat, so the tip descends
+            once aligned to within it, mm.
+        ddp: solver options (the iteration limit and RCM tolerance come from the fields above).
+
+    In ``retnav-navigate`` this is the ``controller`` config group; the control period and
+    the robot limits come from ``robot.*`` and the stop rule from ``protocol.*`` (see
+    :meth:`retnav.nav.config.NavigateApp.controller_config`).
     """
 
     rollout: str = "model"
@@ -92,6 +105,9 @@ class MPCConfig(NavigationConfig):
     max_rcm_violation_mm: float = 0.005
     max_ineq_violation: float = 1e-3
     max_plan_failures: int = 1
+    funnel_slope: float = 0.0
+    funnel_height_mm: float = 0.6
+    funnel_tolerance_mm: float = 0.0
     ddp: DDPOptions = field(default_factory=DDPOptions)
 
     def __post_init__(self) -> None:
@@ -106,21 +122,16 @@ class MPCConfig(NavigationConfig):
             "max_rcm_violation_mm",
             "max_ineq_violation",
         ):
-            _check_pos(name, getattr(self, name))
-        _check_pos("hover_offset_mm", self.hover_offset_mm, allow_zero=True)
-        if self.control_period_s > self.horizon_s:
-            raise ConfigError(
-                "control_period_s",
-                self.control_period_s,
-                f"at most the horizon ({self.horizon_s} s)",
-            )
+            positive(name, getattr(self, name))
+        for name in ("hover_offset_mm", "funnel_slope", "funnel_height_mm", "funnel_tolerance_mm"):
+            nonneg(name, getattr(self, name))
+        number("control_period_s", self.control_period_s, 0.0, self.horizon_s, lo_open=True,
+               unit=f" s (at most the horizon, {self.horizon_s} s)")
         d = np.asarray(self.hover_direction, dtype=float)
         if d.shape != (3,) or not np.isfinite(d).all() or abs(np.linalg.norm(d) - 1) > 1e-6:
             raise ConfigError("hover_direction", self.hover_direction, "a (3,) unit vector")
         for name in ("max_iter_cold", "max_iter_warm", "max_plan_failures"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-                raise ConfigError(name, v, "an integer >= 1")
+            integer(name, getattr(self, name), lo=1)
         if isinstance(self.ddp, dict):
             self.ddp = DDPOptions(**self.ddp)
         if not isinstance(self.ddp, DDPOptions):
@@ -258,8 +269,8 @@ class MPCController:
     def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
         if status == "safe_stop":
             log.warning("MPC safe stop after %.2f s: %s", self._elapsed, reason)
-        else:
-            log.info("MPC %s after %.2f s: %s", status, self._elapsed, reason)
+        else:  # per-trial chatter: the runner reports the outcomes
+            log.debug("MPC %s after %.2f s: %s", status, self._elapsed, reason)
         cmd = MPCCommand(u=self.config.stop_command(state), done=True, reason=reason, status=status)
         self._done = cmd
         return cmd
@@ -275,6 +286,136 @@ class MPCController:
         return MPCCommand(u=self.config.stop_command(state), done=False,
                           reason=reason.replace("safe_stop", "hold", 1), status="holding")
 
+    def shaped_goal(self, state: TipState, goal_p: np.ndarray) -> np.ndarray:
+        """(3,) mm, robot frame: the goal the plan aims at, after the funnel.
+
+        The predicted goal ``goal_p`` (3,) mm is raised along ``hover_direction`` by
+        ``min(funnel_height_mm, funnel_slope * max(0, |d_xy| - funnel_tolerance_mm))``, with
+        d_xy the XY part of ``goal_p - state.p`` (mm): a funnel over the goal, so the tip
+        enters the stop zone only once aligned. ``funnel_slope = 0`` returns ``goal_p``.
+        """
+        c = self.config
+        goal = np.asarray(goal_p, dtype=float)
+        if c.funnel_slope <= 0.0:
+            return goal
+        d = goal - state.p
+        xy = float(np.hypot(d[0], d[1]))
+        raise_mm = min(c.funnel_height_mm, c.funnel_slope * max(0.0, xy - c.funnel_tolerance_mm))
+        if raise_mm <= 0.0:
+            return goal
+        return goal + raise_mm * np.asarray(c.hover_direction, dtype=float)
+
+    def _invalid_input(
+        self, state: TipState, goal: np.ndarray, dist: float, p_s: np.ndarray | None
+    ) -> MPCCommand | None:
+        """A safe stop for a non-finite input, else None (never guess from bad numbers)."""
+        if not state.is_finite():
+            return self._finish(None, "safe_stop", "safe_stop: state estimate is not finite")
+        if goal.shape != (3,) or not np.isfinite(goal).all():
+            return self._finish(
+                state, "safe_stop", f"safe_stop: predicted goal is not a finite (3,) vector: {goal}"
+            )
+        if not math.isfinite(dist):
+            return self._finish(
+                state, "safe_stop", f"safe_stop: predicted distance is not finite: {dist}"
+            )
+        if p_s is not None and not np.isfinite(np.asarray(p_s, dtype=float)).all():
+            return self._finish(
+                state, "safe_stop", f"safe_stop: incision point is not finite: {p_s}"
+            )
+        return None
+
+    def _stop_condition(
+        self, state: TipState, dist: float, xy_error_px: float | None
+    ) -> MPCCommand | None:
+        """The paper's stop rules and the time-out on the newest prediction, else None.
+
+        ``dist``: predicted distance, mm; ``xy_error_px``: XY tip error in the image, px.
+        """
+        cfg = self.config
+        if dist < cfg.stop_distance_mm:
+            return self._finish(
+                state, "reached", f"reached: predicted distance {dist:.4f} mm < "
+                f"{cfg.stop_distance_mm} mm"
+            )
+        if (
+            cfg.use_loose_stop
+            and xy_error_px is not None
+            and math.isfinite(xy_error_px)
+            and dist < cfg.loose_stop_distance_mm
+            and xy_error_px < cfg.loose_stop_xy_px
+        ):
+            return self._finish(
+                state,
+                "reached",
+                f"reached: predicted distance {dist:.4f} mm < "
+                f"{cfg.loose_stop_distance_mm} mm and XY error "
+                f"{xy_error_px:.2f} px < {cfg.loose_stop_xy_px} px",
+            )
+        if self._elapsed >= cfg.max_duration_s - 1e-9:
+            return self._finish(
+                state, "timeout", f"timeout: {self._elapsed:.2f} s >= {cfg.max_duration_s} s"
+            )
+        return None
+
+    def _solve(
+        self, state: TipState, goal: np.ndarray, p_s: np.ndarray | None
+    ) -> tuple[DDPResult, float]:
+        """Re-plan from ``state`` to the hover point of ``goal`` (3,) mm: warm-started from
+        the last plan shifted by one period, or cold. Returns (result, solve wall time ms)."""
+        cfg, prob = self.config, self.problem
+        prob.set_initial_state(state)
+        prob.set_goal(self.hover_point(goal))
+        if p_s is not None and prob.p_s is not None:
+            prob.set_rcm_point(p_s)
+        t0 = time.perf_counter()
+        if self._us is None:
+            res = self.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
+        else:
+            warm = shift_controls(self._us, cfg.control_period_s / prob.dt)
+            res = self.solver.solve(prob, warm, max_iter=cfg.max_iter_warm)
+        return res, (time.perf_counter() - t0) * 1e3
+
+    def _plan_fault(self, res: DDPResult) -> str | None:
+        """Why the plan ``res`` must not be executed (a reason string), or None."""
+        cfg = self.config
+        if not res.ok:
+            return f"safe_stop: solve failed ({res.status})"
+        ev = res.evaluation
+        if ev.eq_max > cfg.max_rcm_violation_mm:
+            return (f"safe_stop: plan violates the RCM by {ev.eq_max * 1e3:.2f} um "
+                    f"> {cfg.max_rcm_violation_mm * 1e3:.2f} um")
+        if ev.ineq_max > cfg.max_ineq_violation:
+            return (f"safe_stop: plan violates an inequality by {ev.ineq_max:.3g} "
+                    f"> {cfg.max_ineq_violation}")
+        if not np.isfinite(res.us[0]).all():
+            return "safe_stop: command is not finite"
+        return None
+
+    def _tracking_command(self, res: DDPResult, solve_ms: float) -> MPCCommand:
+        """The running command from an accepted plan: its first control, within the limits."""
+        prob = self.problem
+        # radial projection onto the limits (the barrier keeps the plan inside; this guards)
+        u = project_control(res.us[0], *prob.accel_limits)
+        self._us = res.us
+        self._failures = 0
+        diag = prob.diagnostics(res.xs, res.us)
+        return MPCCommand(
+            u=u,
+            done=False,
+            reason="tracking",
+            status="running",
+            plan=res.xs.P.copy(),
+            solve_ms=solve_ms,
+            iterations=res.iterations,
+            rcm_residual_mm=float(np.nanmax(diag["rcm_error_mm"]))
+            if prob.p_s is not None
+            else float("nan"),
+            chance_max=float(np.max(diag["chance_value"][1:]))
+            if prob.chance is not None
+            else float("nan"),
+        )
+
     def step(
         self,
         state_estimate: TipState,
@@ -283,12 +424,12 @@ class MPCController:
         xy_error_px: float | None = None,
         p_s: np.ndarray | None = None,
     ) -> MPCCommand:
-        """One MPC iteration.
+        """One MPC iteration: check the inputs and the stop rules, re-plan, command.
 
         Args:
             state_estimate: tip state now (robot frame: p mm, R, v mm/s, w rad/s).
             predicted_goal_p: (3,) newest goal prediction (tip + network vector d), mm,
-                robot frame.
+                robot frame; the plan aims at its :meth:`shaped_goal` (the funnel).
             predicted_distance_mm: |d|, the network's predicted distance, mm (the stop
                 conditions use it).
             xy_error_px: XY tip-to-goal error in the image, px, or None when unknown (the
@@ -308,115 +449,25 @@ class MPCController:
         cfg = self.config
         if self._done is not None:
             prev = self._done
-            return MPCCommand(
-                u=cfg.stop_command(state_estimate),
-                done=True,
-                reason=prev.reason,
-                status=prev.status,
-            )
-        # --- inputs: anything non-finite is a reason to stop, never to guess
-        if not state_estimate.is_finite():
-            return self._finish(None, "safe_stop", "safe_stop: state estimate is not finite")
+            return MPCCommand(u=cfg.stop_command(state_estimate), done=True,
+                              reason=prev.reason, status=prev.status)
         goal = np.asarray(predicted_goal_p, dtype=float).reshape(-1)
-        if goal.shape != (3,) or not np.isfinite(goal).all():
-            return self._finish(
-                state_estimate,
-                "safe_stop",
-                f"safe_stop: predicted goal is not a finite (3,) vector: {goal}",
-            )
         dist = float(predicted_distance_mm)
-        if not math.isfinite(dist):
-            return self._finish(
-                state_estimate, "safe_stop", f"safe_stop: predicted distance is not finite: {dist}"
-            )
-        if p_s is not None and not np.isfinite(np.asarray(p_s, dtype=float)).all():
-            return self._finish(
-                state_estimate, "safe_stop", f"safe_stop: incision point is not finite: {p_s}"
-            )
-        # --- stop conditions (checked on the newest prediction, before moving again)
-        if dist < cfg.stop_distance_mm:
-            return self._finish(
-                state_estimate,
-                "reached",
-                f"reached: predicted distance {dist:.4f} mm < {cfg.stop_distance_mm} mm",
-            )
-        if (
-            cfg.use_loose_stop
-            and xy_error_px is not None
-            and math.isfinite(xy_error_px)
-            and dist < cfg.loose_stop_distance_mm
-            and xy_error_px < cfg.loose_stop_xy_px
-        ):
-            return self._finish(
-                state_estimate,
-                "reached",
-                f"reached: predicted distance {dist:.4f} mm < "
-                f"{cfg.loose_stop_distance_mm} mm and XY error "
-                f"{xy_error_px:.2f} px < {cfg.loose_stop_xy_px} px",
-            )
-        if self._elapsed >= cfg.max_duration_s - 1e-9:
-            return self._finish(
-                state_estimate,
-                "timeout",
-                f"timeout: {self._elapsed:.2f} s >= {cfg.max_duration_s} s",
-            )
-        # --- re-plan
-        prob = self.problem
+        stop = self._invalid_input(state_estimate, goal, dist, p_s) or self._stop_condition(
+            state_estimate, dist, xy_error_px
+        )
+        if stop is not None:
+            return stop
         try:
-            prob.set_initial_state(state_estimate)
-            prob.set_goal(self.hover_point(goal))
-            if p_s is not None and prob.p_s is not None:
-                prob.set_rcm_point(p_s)
-            t0 = time.perf_counter()
-            if self._us is None:
-                res = self.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
-            else:
-                warm = shift_controls(self._us, cfg.control_period_s / prob.dt)
-                res = self.solver.solve(prob, warm, max_iter=cfg.max_iter_warm)
-            solve_ms = (time.perf_counter() - t0) * 1e3
+            res, solve_ms = self._solve(state_estimate, self.shaped_goal(state_estimate, goal), p_s)
         except Exception as exc:  # any failure of the plan is a reason to stop, not to crash
             self._elapsed += cfg.control_period_s
             return self._plan_failed(
-                state_estimate,
-                f"safe_stop: solve raised {type(exc).__name__}: {exc}",
+                state_estimate, f"safe_stop: solve raised {type(exc).__name__}: {exc}"
             )
         self.last_result = res
         self._elapsed += cfg.control_period_s
-        if not res.ok:
-            return self._plan_failed(state_estimate, f"safe_stop: solve failed ({res.status})")
-        ev = res.evaluation
-        if ev.eq_max > cfg.max_rcm_violation_mm:
-            return self._plan_failed(
-                state_estimate,
-                f"safe_stop: plan violates the RCM by {ev.eq_max * 1e3:.2f} um "
-                f"> {cfg.max_rcm_violation_mm * 1e3:.2f} um",
-            )
-        if ev.ineq_max > cfg.max_ineq_violation:
-            return self._plan_failed(
-                state_estimate,
-                f"safe_stop: plan violates an inequality by {ev.ineq_max:.3g} "
-                f"> {cfg.max_ineq_violation}",
-            )
-        u = res.us[0]
-        if not np.isfinite(u).all():
-            return self._plan_failed(state_estimate, "safe_stop: command is not finite")
-        # radial projection onto the limits (the barrier keeps the plan inside; this guards)
-        u = project_control(u, *prob.accel_limits)
-        self._us = res.us
-        self._failures = 0
-        diag = prob.diagnostics(res.xs, res.us)
-        return MPCCommand(
-            u=u,
-            done=False,
-            reason="tracking",
-            status="running",
-            plan=res.xs.P.copy(),
-            solve_ms=solve_ms,
-            iterations=res.iterations,
-            rcm_residual_mm=float(np.nanmax(diag["rcm_error_mm"]))
-            if prob.p_s is not None
-            else float("nan"),
-            chance_max=float(np.max(diag["chance_value"][1:]))
-            if prob.chance is not None
-            else float("nan"),
-        )
+        fault = self._plan_fault(res)
+        if fault is not None:
+            return self._plan_failed(state_estimate, fault)
+        return self._tracking_command(res, solve_ms)

@@ -49,6 +49,7 @@ from retnav.dynamics import (
     so3_log,
 )
 from retnav.errors import ConfigError, ControlError
+from retnav.validate import integer, number, positive
 
 __all__ = [
     "NavigationConfig",
@@ -62,11 +63,6 @@ _ROLLOUTS = ("closed_loop", "model")
 
 #: Columns of the (T, 5) slack matrix of :meth:`NavigationProblem.slacks`.
 SLACK_COLUMNS = ("retina_mm", "speed", "rate", "linear_accel", "angular_accel")
-
-
-def _positive(name: str, v: object) -> None:
-    if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-        raise ConfigError(name, v, "a positive finite number")
 
 
 @dataclass
@@ -122,34 +118,16 @@ class NavigationConfig:
             "barrier_delta_chance_mm",
             "barrier_mu_limits",
         ):
-            _positive(name, getattr(self, name))
-        if not (isinstance(self.n_knots, int) and 2 <= self.n_knots <= 10000):
-            raise ConfigError("n_knots", self.n_knots, "an integer in [2, 10000]")
-        if not (
-            isinstance(self.barrier_delta_limits, (int, float))
-            and 0 < self.barrier_delta_limits < 1
-        ):
-            raise ConfigError(
-                "barrier_delta_limits", self.barrier_delta_limits, "a fraction in (0, 1)"
-            )
-        _positive("barrier_range_chance_mm", self.barrier_range_chance_mm)
-        if self.barrier_range_chance_mm <= self.barrier_delta_chance_mm:
-            raise ConfigError(
-                "barrier_range_chance_mm",
-                self.barrier_range_chance_mm,
-                f"> barrier_delta_chance_mm ({self.barrier_delta_chance_mm})",
-            )
-        if not (
-            isinstance(self.barrier_range_limits, (int, float))
-            and self.barrier_delta_limits < self.barrier_range_limits <= 1
-        ):
-            raise ConfigError(
-                "barrier_range_limits",
-                self.barrier_range_limits,
-                f"in (barrier_delta_limits={self.barrier_delta_limits}, 1]",
-            )
-        if not (isinstance(self.rcm_ramp_knots, int) and self.rcm_ramp_knots >= 1):
-            raise ConfigError("rcm_ramp_knots", self.rcm_ramp_knots, "an integer >= 1")
+            positive(name, getattr(self, name))
+        integer("n_knots", self.n_knots, 2, 10000)
+        number("barrier_delta_limits", self.barrier_delta_limits, 0.0, 1.0, lo_open=True,
+               hi_open=True, unit=" (a fraction)")
+        number("barrier_range_chance_mm", self.barrier_range_chance_mm,
+               self.barrier_delta_chance_mm, lo_open=True,
+               unit=f" mm (> barrier_delta_chance_mm = {self.barrier_delta_chance_mm})")
+        number("barrier_range_limits", self.barrier_range_limits, self.barrier_delta_limits, 1.0,
+               lo_open=True, unit=f" (> barrier_delta_limits = {self.barrier_delta_limits})")
+        integer("rcm_ramp_knots", self.rcm_ramp_knots, lo=1)
         if self.rollout not in _ROLLOUTS:
             raise ConfigError("rollout", self.rollout, f"one of {_ROLLOUTS}")
         if isinstance(self.weights, dict):
