@@ -11,6 +11,7 @@ defaults:
   - sclera: default
   - predictor: oracle
   - protocol: intact_mpc_300um
+  - controller: default
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
   - _self_
@@ -27,18 +28,6 @@ geometry:
   prior_center_eye_mm: [0.0, 0.0, 11.5]   # anatomical prior (eye frame)
   prior_radius_mm: 11.5
   lam: null
-controller:
-  horizon_s: 5.0            # the paper's 5 s horizon
-  n_knots: 50
-  v_max_mm_s: 3.0
-  w_track: 10.0                # running pull to the goal: arrive early in the 5 s horizon
-  hover_offset_mm: 0.05
-  max_rcm_violation_mm: 0.02   # plan RCM residual that triggers a safe stop
-  max_iter_warm: 1
-  funnel_slope: 30.0           # goal raised by slope x XY error (capped): align, then stop
-  funnel_height_mm: 0.6       # ... rising at most this much (stop zone + braking distance)
-  funnel_tolerance_px: 0.5     # ... flat within this XY error, so the tip then descends
-  max_plan_failures: 8         # failed plans in a row (each holds still) before a safe stop
 hydra:
   output_subdir: null
   run:

@@ -8,18 +8,19 @@ Table I, plus the scleral-force studies and ``all``) are backed by the dataclass
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from retnav.configs import WorldApp
+from retnav.control.baselines import CONTROLLER_KINDS
+from retnav.control.costs import CostWeights
+from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
 from retnav.tracking.flow import FlowConfig
+from retnav.validate import boolean, choice, integer, number, vector
 
-#: The scleral force's safe limit (mN), from the paper (Urias et al.'s in vivo figures).
-SAFE_FORCE_MN = 115.0
 PREDICTOR_KINDS = ("oracle", "network")
-CONTROLLERS = ("mpc", "no_cc", "open_sky", "open_sky_no_cc")
+CONTROLLERS = CONTROLLER_KINDS
 #: The paper's Table I (mean X error mm, mean Y error mm, mean time s or None, hits of 20).
 PAPER_TABLE_I: dict[str, dict[str, Any]] = {
     "open_sky_no_cc": {"label": "open-sky, without chance constraint (eyes 1 / 2)",
@@ -48,13 +49,6 @@ ALL_PROTOCOLS = (
 )
 
 
-def _num(name: str, v: Any, lo: float, hi: float = math.inf, unit: str = "") -> None:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not (
-        lo <= v <= hi
-    ):
-        raise ConfigError(name, v, f"a number in [{lo}, {hi}]{unit}")
-
-
 @dataclass
 class PredictorConfig:
     """Group ``predictor``: where the tip-to-goal vectors come from.
@@ -70,6 +64,8 @@ class PredictorConfig:
         error_from: an artifact (its sidecar's ``val_error_table``) whose measured
             per-group bias and std the oracle uses instead (null = the linear model).
         seed: the oracle's noise seed.
+        allow_eye_kind_mismatch: run a network on an eye of another kind than the ones its
+            training cache held (sidecar ``training.cache_eye_kinds``); refused by default.
     """
 
     kind: str = "oracle"
@@ -79,6 +75,7 @@ class PredictorConfig:
     error_std_per_mm: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.02])
     error_from: str | None = None
     seed: int = 0
+    allow_eye_kind_mismatch: bool = False
 
     def validate(self, prefix: str = "predictor.") -> None:
         if self.kind not in PREDICTOR_KINDS:
@@ -90,8 +87,10 @@ class PredictorConfig:
             raise ConfigError(f"{prefix}backend", self.backend, "auto, torchscript or onnx")
         for name in ("error_std_at_0_mm", "error_std_per_mm"):
             v = getattr(self, name)
-            if len(v) != 3 or any(not isinstance(x, int | float) or x < 0 for x in v):
+            if any(x < 0 for x in vector(f"{prefix}{name}", v, 3, " >= 0 (x, y, z)")):
                 raise ConfigError(f"{prefix}{name}", list(v), "three numbers >= 0 (x, y, z)")
+        integer(f"{prefix}seed", self.seed, lo=0)
+        boolean(f"{prefix}allow_eye_kind_mismatch", self.allow_eye_kind_mismatch)
 
 
 @dataclass
@@ -120,18 +119,13 @@ class GeometryStep:
     lam: float | None = None
 
     def validate(self, prefix: str = "geometry.") -> None:
-        if not isinstance(self.n_samples, int) or self.n_samples < 10:
-            raise ConfigError(f"{prefix}n_samples", self.n_samples, "an integer >= 10")
-        if self.pattern not in ("disc", "grid", "rings", "random"):
-            raise ConfigError(f"{prefix}pattern", self.pattern, "disc, grid, rings or random")
-        _num(f"{prefix}radius_px", self.radius_px, 2.0, 400.0, " px")
-        if not isinstance(self.n_boot, int) or self.n_boot < 2:
-            raise ConfigError(f"{prefix}n_boot", self.n_boot, "an integer >= 2")
-        _num(f"{prefix}alpha", self.alpha, 0.5, 0.99999)
-        if len(self.prior_center_eye_mm) != 3:
-            raise ConfigError(f"{prefix}prior_center_eye_mm", self.prior_center_eye_mm,
-                              "three numbers (mm, eye frame)")
-        _num(f"{prefix}prior_radius_mm", self.prior_radius_mm, 1.0, 50.0, " mm")
+        integer(f"{prefix}n_samples", self.n_samples, lo=10)
+        choice(f"{prefix}pattern", self.pattern, ("disc", "grid", "rings", "random"))
+        number(f"{prefix}radius_px", self.radius_px, 2.0, 400.0, unit=" px")
+        integer(f"{prefix}n_boot", self.n_boot, lo=2)
+        number(f"{prefix}alpha", self.alpha, 0.5, 0.99999)
+        vector(f"{prefix}prior_center_eye_mm", self.prior_center_eye_mm, 3, " (mm, eye frame)")
+        number(f"{prefix}prior_radius_mm", self.prior_radius_mm, 1.0, 50.0, unit=" mm")
 
 
 @dataclass
@@ -183,6 +177,14 @@ class ProtocolConfig:
     record_every: int = 1
     rows: list[str] = field(default_factory=list)
 
+    @property
+    def stop_height_mm(self) -> float:
+        """The highest predicted distance (mm) at which the stop rule may end a trial:
+        ``loose_stop_distance_mm`` with the loose stop, else ``stop_distance_mm``."""
+        if self.use_loose_stop:
+            return max(self.stop_distance_mm, self.loose_stop_distance_mm)
+        return self.stop_distance_mm
+
     def validate(self, prefix: str = "protocol.") -> None:
         if not self.name:
             raise ConfigError(f"{prefix}name", self.name, "a protocol name")
@@ -191,90 +193,61 @@ class ProtocolConfig:
             if bad:
                 raise ConfigError(f"{prefix}rows", bad, f"names among {list(ALL_PROTOCOLS)}")
             return
-        if self.controller not in CONTROLLERS:
-            raise ConfigError(f"{prefix}controller", self.controller,
-                              f"one of {', '.join(CONTROLLERS)}")
-        if isinstance(self.n_goals, bool) or not isinstance(self.n_goals, int) or not (
-            1 <= self.n_goals <= 400
-        ):
-            raise ConfigError(f"{prefix}n_goals", self.n_goals, "an integer in [1, 400]")
-        if len(self.goal_area_px) != 2 or any(
-            not isinstance(v, int | float) or v < 0 for v in self.goal_area_px
-        ):
+        choice(f"{prefix}controller", self.controller, CONTROLLERS)
+        integer(f"{prefix}n_goals", self.n_goals, 1, 400)
+        if any(v < 0 for v in vector(f"{prefix}goal_area_px", self.goal_area_px, 2, " px")):
             raise ConfigError(f"{prefix}goal_area_px", self.goal_area_px,
                               "[width, height] >= 0 px")
-        if self.goal_center_px is not None and len(self.goal_center_px) != 2:
-            raise ConfigError(f"{prefix}goal_center_px", self.goal_center_px, "null or [u, v]")
-        if len(self.start_offset_mm) != 2:
-            raise ConfigError(f"{prefix}start_offset_mm", self.start_offset_mm, "[dx, dy] mm")
-        _num(f"{prefix}start_clearance_mm", self.start_clearance_mm, 0.3, 6.0, " mm")
-        _num(f"{prefix}stop_distance_mm", self.stop_distance_mm, 0.001, 2.0, " mm")
-        _num(f"{prefix}loose_stop_distance_mm", self.loose_stop_distance_mm, 0.001, 2.0, " mm")
-        _num(f"{prefix}loose_stop_xy_px", self.loose_stop_xy_px, 0.01, 100.0, " px")
-        _num(f"{prefix}max_duration_s", self.max_duration_s, 1.0, 600.0, " s")
-        if not isinstance(self.record_every, int) or self.record_every < 1:
-            raise ConfigError(f"{prefix}record_every", self.record_every, "an integer >= 1")
+        if self.goal_center_px is not None:
+            vector(f"{prefix}goal_center_px", self.goal_center_px, 2, " px ([u, v], or null)")
+        vector(f"{prefix}start_offset_mm", self.start_offset_mm, 2, " mm ([dx, dy])")
+        number(f"{prefix}start_clearance_mm", self.start_clearance_mm, 0.3, 6.0, unit=" mm")
+        number(f"{prefix}stop_distance_mm", self.stop_distance_mm, 0.001, 2.0, unit=" mm")
+        number(f"{prefix}loose_stop_distance_mm", self.loose_stop_distance_mm, 0.001, 2.0,
+               unit=" mm")
+        number(f"{prefix}loose_stop_xy_px", self.loose_stop_xy_px, 0.01, 100.0, unit=" px")
+        number(f"{prefix}max_duration_s", self.max_duration_s, 1.0, 600.0, unit=" s")
+        for name in ("same_goal", "use_loose_stop", "track_drift", "drift_seed_per_trial",
+                     "record"):
+            boolean(f"{prefix}{name}", getattr(self, name))
+        integer(f"{prefix}record_every", self.record_every, lo=1)
 
 
-@dataclass
-class ControllerTuning:
-    """Group-free MPC knobs exposed on the command line (``controller.*``).
+def navigation_controller() -> MPCConfig:
+    """The ``controller`` group's navigation tuning (``configs/controller/default.yaml``).
 
-    Attributes:
-        horizon_s: MPC horizon (s; the paper: 5).
-        n_knots: knots of the horizon.
-        v_max_mm_s: tip speed limit (mm/s).
-        hover_offset_mm: the plan targets this far above the predicted goal (mm).
-        max_rcm_violation_mm: a plan whose RCM residual exceeds this is a safe stop (mm).
-            The encoders' orientation noise (0.2 mrad at ~15 mm from the incision) alone puts
-            several um on the measured residual, so the bound sits above that: 20 um is
-            2 mN of scleral force at 100 mN/mm.
-        max_iter_warm: DDP iterations of each warm-started MPC solve.
-        funnel_slope: the goal handed to the MPC is raised by this times the predicted XY
-            distance (mm/mm), at most by ``funnel_height_mm``: a funnel over the goal, so
-            the tip aligns over it before it may stop, instead of stopping on the diagonal
-            as soon as the stop condition holds.
-            0 = the plain predicted goal.
-        funnel_height_mm: the funnel's rim above the goal (mm): above the 0.3 mm stop zone
-            plus the braking distance at full speed (v^2 / 2a = 0.45 mm at 3 mm/s, 10 mm/s^2).
-        funnel_tolerance_px: XY error (px) inside which the funnel is flat, so the tip
-            descends to the goal once aligned to within it.
-        w_track: running pull toward the goal (per mm^2 per s): with a receding 5 s horizon
-            a terminal cost alone keeps planning to arrive at the horizon's end, so the
-            approach slows as it nears; a running pull makes it arrive early.
-        max_plan_failures: consecutive failed plans (each holds the tip still for a period
-            and re-plans cold) before the trial ends in a safe stop.
+    Beyond :class:`MPCConfig`'s defaults, for the closed loop in the simulated world:
+        * ``weights.w_track`` = 10 per mm^2 s: the running pull, so the receding 5 s
+          horizon arrives early instead of always planning to arrive at its end;
+        * the funnel (slope 30 mm/mm, rim 0.6 mm = the 0.3 mm stop zone plus the braking
+          distance v^2 / 2a = 0.45 mm at 3 mm/s and 10 mm/s^2, flat within 0.011 mm = 0.5 px
+          at the microscope's 0.022 mm/px): the tip aligns over the goal, then descends;
+        * ``max_rcm_violation_mm`` = 0.02: the encoders' orientation noise (0.2 mrad at ~15 mm
+          from the incision) alone puts several um on the measured residual; 20 um is 2 mN
+          of scleral force at 100 mN/mm;
+        * ``max_plan_failures`` = 8 failed plans in a row (each holds still) before a safe
+          stop.
     """
+    return MPCConfig(weights=CostWeights(w_track=10.0), max_rcm_violation_mm=0.02,
+                     max_plan_failures=8, funnel_slope=30.0, funnel_height_mm=0.6,
+                     funnel_tolerance_mm=0.011)
 
-    horizon_s: float = 5.0
-    n_knots: int = 50
-    v_max_mm_s: float = 3.0
-    hover_offset_mm: float = 0.05
-    max_rcm_violation_mm: float = 0.02
-    max_iter_warm: int = 1
-    max_plan_failures: int = 8
-    funnel_slope: float = 30.0
-    funnel_tolerance_px: float = 0.5
-    funnel_height_mm: float = 0.6
-    w_track: float = 10.0
 
-    def validate(self, prefix: str = "controller.") -> None:
-        _num(f"{prefix}horizon_s", self.horizon_s, 0.2, 30.0, " s")
-        if not isinstance(self.n_knots, int) or not 5 <= self.n_knots <= 400:
-            raise ConfigError(f"{prefix}n_knots", self.n_knots, "an integer in [5, 400]")
-        _num(f"{prefix}v_max_mm_s", self.v_max_mm_s, 0.05, 20.0, " mm/s")
-        _num(f"{prefix}hover_offset_mm", self.hover_offset_mm, 0.0, 1.0, " mm")
-        _num(f"{prefix}max_rcm_violation_mm", self.max_rcm_violation_mm, 1e-4, 1.0, " mm")
-        if not isinstance(self.max_iter_warm, int) or not 1 <= self.max_iter_warm <= 50:
-            raise ConfigError(f"{prefix}max_iter_warm", self.max_iter_warm,
-                              "an integer in [1, 50]")
-        _num(f"{prefix}funnel_slope", self.funnel_slope, 0.0, 1000.0)
-        _num(f"{prefix}w_track", self.w_track, 0.0, 1e6)
-        _num(f"{prefix}funnel_height_mm", self.funnel_height_mm, 0.0, 5.0, " mm")
-        _num(f"{prefix}funnel_tolerance_px", self.funnel_tolerance_px, 0.0, 50.0, " px")
-        if not isinstance(self.max_plan_failures, int) or self.max_plan_failures < 1:
-            raise ConfigError(f"{prefix}max_plan_failures", self.max_plan_failures,
-                              "an integer >= 1")
+#: ``controller.*`` fields that ``retnav-navigate`` takes from another group (the one source
+#: of truth), as (field, source): setting them under ``controller`` is refused.
+DERIVED_CONTROLLER_FIELDS = (
+    ("control_period_s", "robot.control_rate_hz"),
+    ("v_max_mm_s", "robot.v_max_mm_s"),
+    ("w_max_rad_s", "robot.w_max_rad_s"),
+    ("a_max_mm_s2", "robot.a_max_mm_s2"),
+    ("alpha_max_rad_s2", "robot.alpha_max_rad_s2"),
+    ("stop_distance_mm", "protocol.stop_distance_mm"),
+    ("use_loose_stop", "protocol.use_loose_stop"),
+    ("loose_stop_distance_mm", "protocol.loose_stop_distance_mm"),
+    ("loose_stop_xy_px", "protocol.loose_stop_xy_px"),
+    ("max_duration_s", "protocol.max_duration_s"),
+    ("use_chance_constraint", "protocol.controller"),
+)
 
 
 @dataclass
@@ -290,7 +263,7 @@ class NavigateApp(WorldApp):
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     geometry: GeometryStep = field(default_factory=GeometryStep)
-    controller: ControllerTuning = field(default_factory=ControllerTuning)
+    controller: MPCConfig = field(default_factory=navigation_controller)
     tracking: FlowConfig = field(default_factory=FlowConfig)
     output_dir: str = "data/navigate"
     noise: bool = True
@@ -302,14 +275,44 @@ class NavigateApp(WorldApp):
         self.predictor.validate()
         self.protocol.validate()
         self.geometry.validate()
-        self.controller.validate()
+        self._check_controller()
         self.tracking.validate()
         if not self.output_dir:
             raise ConfigError("output_dir", self.output_dir, "a folder path")
+        for name in ("noise", "progress", "report"):
+            boolean(name, getattr(self, name))
         return self
+
+    def _check_controller(self) -> None:
+        """Refuse a ``controller.*`` value that another group owns (see
+        :data:`DERIVED_CONTROLLER_FIELDS`): it would otherwise be silently replaced."""
+        default = MPCConfig()
+        for name, source in DERIVED_CONTROLLER_FIELDS:
+            v = getattr(self.controller, name)
+            if v != getattr(default, name):
+                raise ConfigError(f"controller.{name}", v,
+                                  f"left unset: retnav-navigate takes it from {source}")
+
+    def controller_config(self) -> MPCConfig:
+        """The controller's settings: ``controller.*`` with the control period and the
+        limits from ``robot.*`` and the stop rule from ``protocol.*`` (the one source of
+        truth for each). Units as :class:`MPCConfig` (s, mm/s, rad/s, mm/s^2, rad/s^2, mm).
+        """
+        r, pr = self.robot, self.protocol
+        return replace(
+            self.controller,
+            control_period_s=1.0 / r.control_rate_hz,
+            v_max_mm_s=r.v_max_mm_s, w_max_rad_s=r.w_max_rad_s,
+            a_max_mm_s2=r.a_max_mm_s2, alpha_max_rad_s2=r.alpha_max_rad_s2,
+            stop_distance_mm=pr.stop_distance_mm, use_loose_stop=pr.use_loose_stop,
+            loose_stop_distance_mm=pr.loose_stop_distance_mm,
+            loose_stop_xy_px=pr.loose_stop_xy_px, max_duration_s=pr.max_duration_s,
+            use_chance_constraint=pr.controller in ("mpc", "open_sky"),
+        )
 
 
 def register_configs(cs: Any) -> None:
     """Store the navigation schemas in Hydra's ConfigStore."""
     cs.store(group="predictor", name="predictor_schema", node=PredictorConfig)
+    cs.store(group="controller", name="controller_schema", node=navigation_controller())
     cs.store(name="navigate_schema", node=NavigateApp)

@@ -2,8 +2,9 @@
 
 Per protocol folder: ``landing.png`` (goals in white, landing positions in green, over the
 microscope image, as the paper's figure), ``forces.png`` (scleral force against time for each
-trial, with the 115 mN safe limit), ``side.png`` (side-view tip paths over the retina, and
-the clearance against time). ``report.md`` holds Table I and the issue's targets.
+trial, with the safe limit ``sclera.safe_limit_mN``, 115 mN by default), ``side.png``
+(side-view tip paths over the retina, and the clearance against time). ``report.md`` holds
+Table I and the issue's targets.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from retnav.atomic import atomic_target, atomic_write_text
-from retnav.nav.config import PAPER_TABLE_I, SAFE_FORCE_MN
+from retnav.nav.config import PAPER_TABLE_I
 
 
 def _plt() -> Any:
@@ -36,9 +37,20 @@ def _save(fig: Any, path: Path) -> None:
 
 def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results: list[Any],
                      traces: list[Any]) -> None:
-    """Write landing.png, forces.png and side.png for one protocol run into ``out``."""
+    """Write landing.png, forces.png and side.png for one protocol run into ``out``.
+
+    ``goals``: (N, 2) goal pixels; ``results``, ``traces``: the runner's per-trial outcome
+    and time series (robot frame, mm, mN, s).
+    """
+    _landing_figure(out, app, world, goals, results, traces)
+    _forces_figure(out, app, results, traces)
+    _side_figure(out, world, results, traces)
+
+
+def _landing_figure(out: Path, app: Any, world: Any, goals: np.ndarray, results: list[Any],
+                    traces: list[Any]) -> None:
+    """``landing.png``: goals and landing positions (px) over the image, tip lifted away."""
     plt = _plt()
-    # --- landing positions over the image (tip lifted out of the way)
     world.stage = type(world.stage)(type(app.drift)())  # no drift for the picture
     world.reset(t=0.0)
     c = goals.mean(axis=0)
@@ -63,22 +75,26 @@ def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results
     ax.set_ylim(c[1] + 1.2 * half, c[1] - 1.2 * half)
     hits = sum(r.hit for r in results)
     ax.set_title(f"{app.protocol.name}: {sum(r.reached for r in results)}/{len(results)} "
-                 f"reached, {hits} hits")
+                 f"reached, {sum(r.landed for r in results)} landed, {hits} hits")
     ax.legend(loc="lower right", fontsize=8)
     ax.set_xlabel("u (px)")
     ax.set_ylabel("v (px)")
     _save(fig, out / "landing.png")
 
-    # --- scleral force against time
+
+def _forces_figure(out: Path, app: Any, results: list[Any], traces: list[Any]) -> None:
+    """``forces.png``: the scleral force (mN) against time (s), with the safe limit."""
+    plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for r, tr in zip(results, traces, strict=True):
         if tr.t:
             ax.plot(tr.t, tr.force_mN, lw=1, label=f"trial {r.trial}")
-    ax.axhline(SAFE_FORCE_MN, color="red", ls="--", lw=1.2, label="115 mN safe limit")
+    limit = float(app.sclera.safe_limit_mN)
+    ax.axhline(limit, color="red", ls="--", lw=1.2, label=f"{limit:g} mN safe limit")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("scleral force (mN)")
     top = max([max(tr.force_mN) for tr in traces if tr.force_mN] + [1.0])
-    ax.set_ylim(0, max(SAFE_FORCE_MN * 1.1, top * 1.1))
+    ax.set_ylim(0, max(limit * 1.1, top * 1.1))
     ax.set_title(f"{app.protocol.name}: scleral force per trial")
     ax.grid(alpha=0.3)
     if len(results) <= 12:
@@ -86,7 +102,10 @@ def protocol_figures(out: Path, app: Any, world: Any, goals: np.ndarray, results
     fig.tight_layout()
     _save(fig, out / "forces.png")
 
-    # --- side views: height over the retina along the path, and clearance over time
+
+def _side_figure(out: Path, world: Any, results: list[Any], traces: list[Any]) -> None:
+    """``side.png``: height over the goal (mm) along each path, and clearance against time."""
+    plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     for r, tr in zip(results, traces, strict=True):
         if not tr.t or tr.goal_p is None:
@@ -171,33 +190,46 @@ def targets(s: dict[str, Any]) -> list[str]:
         mx = s["max_scleral_force_mN"]
         check("max scleral force <= 60 mN", mx is not None and mx <= 60.0)
     if s.get("max_scleral_force_mN") is not None:
-        check("never above 115 mN", not s["force_above_safe_limit"])
+        check(f"never above {s.get('safe_limit_mN', 115.0):g} mN", not s["force_above_safe_limit"])
     return out
+
+
+def predictor_label(s: dict[str, Any]) -> str:
+    """Which predictor produced a summary's row: ``oracle`` or ``network (`path`)``."""
+    if s.get("predictor") == "network":
+        return f"network (`{s.get('predictor_path')}`)"
+    return str(s.get("predictor", "?"))
 
 
 def write_report(folder: Path, summaries: list[dict[str, Any]], fig_root: Path) -> Path:
     """``report.md`` in ``folder``: Table I (ours beside the paper's), targets, figures."""
     folder.mkdir(parents=True, exist_ok=True)
     lines = ["# Navigation benchmark (the paper's Table I in simulation)", ""]
-    s0 = summaries[0]
-    lines += [f"Predictor: **{s0['predictor']}**"
-              + (f" (`{s0['predictor_path']}`)" if s0.get("predictor_path") else "")
-              + f"; eye seed {s0['eye_seed']}.", "",
-              "| protocol | goals | reached | mean X error (mm) | mean Y error (mm) | "
-              "mean time (s) | hits | mean / max scleral force (mN) | paper X | paper Y | "
-              "paper time | paper hits |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["Eye seed " + ", ".join(sorted({str(s["eye_seed"]) for s in summaries})) + ".", "",
+              "| protocol | predictor | goals | reached | landed | mean X error (mm) | "
+              "mean Y error (mm) | final clearance mean / min (mm) | mean time (s) | hits | "
+              "mean / max scleral force (mN) | paper X | paper Y | paper time | paper hits |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         p = PAPER_TABLE_I.get(s["protocol"]) or {}
         lines.append(
-            f"| {s['protocol']} | {s['n_goals']} | {s['reached']} | {_f(s['mean_x_error_mm'])} "
-            f"| {_f(s['mean_y_error_mm'])} | {_f(s['mean_time_s'], 2)} | {s['hits']} | "
+            f"| {s['protocol']} | {predictor_label(s)} | {s['n_goals']} | {s['reached']} | "
+            f"{s.get('landed', '—')} | {_f(s['mean_x_error_mm'])} "
+            f"| {_f(s['mean_y_error_mm'])} | {_f(s.get('final_clearance_mean_mm'), 3)} / "
+            f"{_f(s.get('final_clearance_min_mm'), 3)} | {_f(s['mean_time_s'], 2)} | "
+            f"{s['hits']} | "
             f"{_f(s['mean_scleral_force_mN'], 1)} / {_f(s['max_scleral_force_mN'], 1)} | "
             f"{_paper(p.get('x'))} | {_paper(p.get('y'))} | {_paper(p.get('time'), 3)} | "
             f"{_paper(p.get('hits'))} |")
     lines += ["", "Errors are |tip - goal| in X and Y at the stop, in the world's truth (the "
               "goal moves with the eye under drift); a hit is any contact with the retina "
-              "during the trial; forces are the scleral force at the incision.", ""]
+              "during the trial; forces are the scleral force at the incision. "
+              "*Reached* is the controller's own belief (its stop rule on the predicted "
+              "distance); *landed* is the truth's: the tip ended within 0.05 mm of the goal "
+              "in XY (the norm of the X and Y errors), above the retina, and no higher than "
+              "the protocol's stop distance plus 0.05 mm (0.3 mm for the rows with the "
+              "loose 300 um stop). The final clearance is the tip's "
+              "height above the retina at the stop.", ""]
     extra = [s for s in summaries if s["failed"] or s["timeouts"] or s["safe_stops"]]
     for s in extra:
         lines.append(f"- {s['protocol']}: {s['failed']} failed, {s['timeouts']} timeouts, "

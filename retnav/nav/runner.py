@@ -2,11 +2,12 @@
 
 Per trial (one goal): place the tool at the protocol's start, render a frame, predict >= 200
 goal pixels around the clicked goal and fit the local retina (``retnav.geometry``), then
-navigate with the protocol's controller (``retnav.control``), one control period (1/15 s)
-per camera frame: render, track the goal under head drift (``retnav.tracking``), predict
+navigate with the protocol's controller (``retnav.control``), one control period
+(``1 / robot.control_rate_hz``, 1/15 s by default) per camera frame: render, track the goal
+under head drift (``retnav.tracking``), predict
 the tip-to-goal vector at the tracked goal, re-plan, step the world. The world holds the
-truth: the landing error, contacts ("hits") and scleral forces are measured there, never
-from what the controller believes.
+truth: the landing error, the final clearance, ``landed``, contacts ("hits") and scleral
+forces are measured there, never from what the controller believes.
 
 Entry point ``retnav-navigate`` (see :class:`retnav.nav.config.NavigateApp`).
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import logging
 import math
 import os
 import time
@@ -28,12 +30,17 @@ import numpy as np
 from retnav.atomic import atomic_target, atomic_write_text
 from retnav.dynamics import TipState
 from retnav.errors import ConfigError, GeometryError, RetnavError
-from retnav.nav.config import PAPER_TABLE_I, SAFE_FORCE_MN, NavigateApp
+from retnav.nav.config import PAPER_TABLE_I, NavigateApp
 from retnav.sim.stage import Stage
 from retnav.sim.world import World
 
+logger = logging.getLogger(__name__)
+
+#: ``landed``: within this of the goal in XY (the norm) and of the stop height, mm.
+LANDED_TOLERANCE_MM = 0.05
+
 TRIAL_FIELDS = (
-    "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "hit",
+    "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "landed", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
     "geometry_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
@@ -57,7 +64,12 @@ class TrialTrace:
 
 @dataclass
 class TrialResult:
-    """One row of ``trials.csv`` (see :data:`TRIAL_FIELDS`)."""
+    """One row of ``trials.csv`` (see :data:`TRIAL_FIELDS`), from the world's truth.
+
+    ``x/y/xy_error_mm``: |tip - goal| at the stop (mm, robot frame); ``final_clearance_mm``:
+    the tip's height above the retina at the stop (mm, negative inside it); ``landed``: see
+    :func:`landed`; ``reached``: the controller's own belief (its stop rule).
+    """
 
     protocol: str
     trial: int
@@ -66,6 +78,7 @@ class TrialResult:
     status: str = "failed"
     reason: str = ""
     reached: bool = False
+    landed: bool = False
     hit: bool = False
     x_error_mm: float = math.nan
     y_error_mm: float = math.nan
@@ -96,6 +109,66 @@ def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np
     return g + np.asarray(center_px, float)
 
 
+@dataclass
+class _Loop:
+    """What one trial's control loop works with, and the series it collects."""
+
+    predictor: Any
+    ctrl: Any
+    tracker: Any
+    recorder: Any
+    p_s0: np.ndarray          # incision point registered at the start (3,) mm, robot frame
+    goal_eye: np.ndarray      # the goal's retinal point (3,) mm, eye frame
+    forces: list[float] = field(default_factory=list)     # mN per period
+    solve_ms: list[float] = field(default_factory=list)   # ms per solve
+    walls: list[float] = field(default_factory=list)      # ms per period
+
+
+def landed(xy_error_mm: float, final_clearance_mm: float, stop_height_mm: float,
+           tol_mm: float = LANDED_TOLERANCE_MM) -> bool:
+    """True when a trial ended on its goal, by the world's truth.
+
+    That is: the XY distance to the goal (the Euclidean norm of the X and Y errors, mm) is at
+    most ``tol_mm``; the tip is above the retina (final clearance > 0 mm); and it is no
+    higher than the protocol's stop distance plus ``tol_mm`` (mm), where the stop distance is
+    :attr:`ProtocolConfig.stop_height_mm` (0.3 mm for the "300 um" rows, whose loose stop
+    ends a trial up to 0.3 mm above the goal). NaN inputs give False.
+    """
+    if not (math.isfinite(xy_error_mm) and math.isfinite(final_clearance_mm)):
+        return False
+    return bool(xy_error_mm <= tol_mm and 0.0 < final_clearance_mm <= stop_height_mm + tol_mm)
+
+
+def check_eye_kind(meta: dict[str, Any], app: NavigateApp) -> None:
+    """Refuse a network trained on other eye kinds than ``app.eye.kind``.
+
+    ``meta``: the artifact's sidecar; its ``training.cache_eye_kinds`` (a list) names the
+    eye kinds of the training cache. Absent: a warning, and the run goes on.
+
+    Raises:
+        ConfigError: naming ``predictor.path``, the artifact's kinds and the eye's kind,
+            unless ``predictor.allow_eye_kind_mismatch`` is true.
+    """
+    path = app.predictor.path
+    kinds = (meta.get("training") or {}).get("cache_eye_kinds")
+    if not kinds:
+        logger.warning("predictor.path=%s: the sidecar names no training eye kinds "
+                       "(training.cache_eye_kinds); cannot check it against eye.kind=%s",
+                       path, app.eye.kind)
+        return
+    if app.eye.kind in kinds:
+        return
+    if app.predictor.allow_eye_kind_mismatch:
+        logger.warning("predictor.path=%s was trained on eye kinds %s, not eye.kind=%s; "
+                       "running it anyway (predictor.allow_eye_kind_mismatch=true)",
+                       path, list(kinds), app.eye.kind)
+        return
+    raise ConfigError("predictor.path", path,
+                      f"a network trained on eye.kind={app.eye.kind!r} (this artifact's "
+                      f"training cache holds eye kinds {list(kinds)}); or set "
+                      "predictor.allow_eye_kind_mismatch=true")
+
+
 class Navigator:
     """Runs trials of one protocol on one world (build once, reuse across goals).
 
@@ -116,6 +189,7 @@ class Navigator:
 
             if self.network is None:
                 self.network = load_predictor(app.predictor.path, backend=app.predictor.backend)
+            check_eye_kind(self.network.meta, app)
             table = self.network.meta.get("sigma2_table")
             self.sigma2 = Sigma2Table.from_artifact(table) if table else None
         self.oracle_error = self._oracle_error()
@@ -151,32 +225,17 @@ class Navigator:
                                seed=self.app.predictor.seed * 1000 + trial, min_std_mm=1e-3)
 
     # ------------------------------------------------------------------ controllers
-    def controller(self) -> Any:
-        from retnav.control import (
-            CostWeights,
-            MPCConfig,
-            MPCController,
-            NoChanceMPC,
-            OpenSkyConfig,
-            OpenSkyController,
-        )
+    @property
+    def period_s(self) -> float:
+        """The control period (s): the world's, from ``robot.control_rate_hz``."""
+        return float(self.world.robot.period)
 
-        pr, c = self.app.protocol, self.app.controller
-        kw = dict(weights=CostWeights(w_track=c.w_track), horizon_s=c.horizon_s,
-                  n_knots=c.n_knots, v_max_mm_s=c.v_max_mm_s,
-                  hover_offset_mm=c.hover_offset_mm, stop_distance_mm=pr.stop_distance_mm,
-                  use_loose_stop=pr.use_loose_stop,
-                  loose_stop_distance_mm=pr.loose_stop_distance_mm,
-                  loose_stop_xy_px=pr.loose_stop_xy_px, max_duration_s=pr.max_duration_s,
-                  max_rcm_violation_mm=c.max_rcm_violation_mm, max_iter_warm=c.max_iter_warm,
-                  max_plan_failures=c.max_plan_failures)
-        if pr.controller == "mpc":
-            return MPCController(MPCConfig(**kw))
-        if pr.controller == "no_cc":
-            return NoChanceMPC(MPCConfig(**kw))
-        cfg = OpenSkyConfig(**kw, approach_speed_mm_s=min(1.0, c.v_max_mm_s),
-                            use_chance_constraint=pr.controller == "open_sky")
-        return OpenSkyController(cfg)
+    def controller(self) -> Any:
+        """A fresh controller of the protocol's kind (``MPCController`` interface), with
+        :meth:`NavigateApp.controller_config`'s settings."""
+        from retnav.control import make_controller
+
+        return make_controller(self.app.protocol.controller, self.app.controller_config())
 
     def _uses_chance(self) -> bool:
         return self.app.protocol.controller in ("mpc", "open_sky")
@@ -249,89 +308,95 @@ class Navigator:
                                 "(off the retina or outside the lens's view)")
         return pts[0]
 
-    def _run(self, trial: int, goal_px: np.ndarray, res: TrialResult, trace: TrialTrace,
-             recorder: Any) -> None:
-        from retnav.tracking.flow import GoalTracker
-
-        app, pr, w = self.app, self.app.protocol, self.world
+    def _start(self, trial: int, goal_px: np.ndarray, trace: TrialTrace) -> np.ndarray:
+        """Reset the stage and the world, place the tip at the protocol's start for the goal
+        pixel (2,) px. Returns the goal's retinal point (3,) mm in the eye frame."""
+        pr, w = self.app.protocol, self.world
         self._reset_stage(trial)
         w.reset(t=0.0)
         goal_r = self._check_goal(goal_px)
-        goal_eye = goal_r - w.offset
         off = pr.start_offset_mm
         start = w.default_tip(pr.start_clearance_mm, (goal_r[0] + off[0], goal_r[1] + off[1]))
         if not np.isfinite(start).all():
             raise GeometryError(f"no retina under the start position of goal {goal_px.tolist()}")
         w.reset(w.rcm_state(start), t=0.0)
         trace.start_p = start.copy()
+        return goal_r - w.offset
+
+    def _run(self, trial: int, goal_px: np.ndarray, res: TrialResult, trace: TrialTrace,
+             recorder: Any) -> None:
+        """One trial: start, geometry step, the control loop, then the truth into ``res``."""
+        from retnav.tracking.flow import GoalTracker
+
+        app, pr, w = self.app, self.app.protocol, self.world
+        goal_eye = self._start(trial, goal_px, trace)
         predictor = self.predictor_for_trial(trial)
         frame = w.render(noise=app.noise)
         enc_p, enc_R = w.robot.encoders()
-
         t0 = time.perf_counter()
         chance = self._geometry(predictor, frame, enc_p, goal_px, trial) if self._uses_chance() \
             else None
         res.geometry_s = time.perf_counter() - t0
-
         d, _ = predictor.predict(frame, goal_px[None])
         ctrl = self.controller()
         p_s0 = w.incision.copy()  # registered at the start, as the paper's RCM point
-        state = TipState(enc_p, enc_R, np.zeros(3), np.zeros(3))
-        ctrl.reset(state, enc_p + d[0], p_s0, chance)
+        ctrl.reset(TipState(enc_p, enc_R, np.zeros(3), np.zeros(3)), enc_p + d[0], p_s0, chance)
         tracker = None
         if pr.track_drift:
             tracker = GoalTracker(app.tracking, px_to_mm=self._px_to_mm)
             tracker.reset(frame, goal_px)
-        g_now = goal_px.copy()
-        forces, solve_ms, walls = [], [], []
-        max_period = int(math.ceil(pr.max_duration_s * 15.0)) + 2
-        cmd = None
+        loop = _Loop(predictor, ctrl, tracker, recorder, p_s0, goal_eye)
+        cmd = self._loop(loop, frame, goal_px.copy(), trace)
+        self._measure(res, trace, loop, cmd, goal_eye, ctrl.elapsed_s)
+
+    def _loop(self, loop: _Loop, frame: np.ndarray, g_now: np.ndarray,
+              trace: TrialTrace) -> Any:
+        """The control periods until the controller is done or the time is up; returns the
+        last command (None if no period ran). Fills ``loop``'s and ``trace``'s series."""
+        app, pr, w = self.app, self.app.protocol, self.world
+        max_period = int(math.ceil(pr.max_duration_s / self.period_s)) + 2
         # The oracle does not look at the image: render only when something does.
-        # the funnel shapes MPC's approach; the open-sky scheme plans once, to the goal itself
-        funnel = app.controller.funnel_slope if pr.controller in ("mpc", "no_cc") else 0.0
-        tol_mm = app.controller.funnel_tolerance_px * float(w.camera.mm_per_px_at(0.0))
-        align_mm = app.controller.funnel_height_mm
-        need_frame = self.network is not None or tracker is not None or recorder is not None
+        need_frame = self.network is not None or loop.tracker is not None \
+            or loop.recorder is not None
+        cmd = None
         for k in range(max_period):
             tw = time.perf_counter()
             if k > 0 and need_frame:
                 frame = w.render(noise=app.noise)
             enc_p, enc_R = w.robot.encoders()
-            p_s = p_s0
-            if tracker is not None:
-                tracker.update(frame, self._tracker_mask(enc_p))
-                g_now = tracker.goal_px
-                disp = tracker.displacement_mm()
-                p_s = p_s0 + np.array([disp[0], disp[1], 0.0])
+            p_s = loop.p_s0
+            if loop.tracker is not None:
+                loop.tracker.update(frame, self._tracker_mask(enc_p))
+                g_now = loop.tracker.goal_px
+                disp = loop.tracker.displacement_mm()
+                p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
             if not (0 <= g_now[0] < w.camera.width and 0 <= g_now[1] < w.camera.height):
                 raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
-            d, _ = predictor.predict(frame, g_now[None])
-            d = d[0]
-            tip_px = w.project(enc_p[None])[0]
-            xy_px = float(np.hypot(*(tip_px - g_now)))
+            d = loop.predictor.predict(frame, g_now[None])[0][0]
+            xy_px = float(np.hypot(*(w.project(enc_p[None])[0] - g_now)))
             st = TipState(enc_p, enc_R, w.state.v, w.state.w)
-            target = enc_p + d
-            # a funnel over the goal: the target rises with the XY error, up to just above the
-            # stop zone, so the tip enters the stop zone only once aligned (ControllerTuning)
-            raise_mm = min(align_mm, funnel * max(0.0, float(np.hypot(d[0], d[1])) - tol_mm))
-            if raise_mm > 0:
-                target = target + np.array([0.0, 0.0, raise_mm])
-            cmd = ctrl.step(st, target, float(np.linalg.norm(d)), xy_px, p_s)
+            cmd = loop.ctrl.step(st, enc_p + d, float(np.linalg.norm(d)), xy_px, p_s)
             if cmd.solve_ms:
-                solve_ms.append(cmd.solve_ms)
-            if recorder is not None and k % pr.record_every == 0:
-                recorder.frame(w, frame, k, g_now, enc_p + d, cmd, goal_eye + w.offset)
+                loop.solve_ms.append(cmd.solve_ms)
+            if loop.recorder is not None and k % pr.record_every == 0:
+                loop.recorder.frame(w, frame, k, g_now, enc_p + d, cmd, loop.goal_eye + w.offset)
             if cmd.done:
-                walls.append((time.perf_counter() - tw) * 1e3)
+                loop.walls.append((time.perf_counter() - tw) * 1e3)
                 break
             info = w.step(cmd.u)
-            forces.append(info.force_max_mN)
+            loop.forces.append(info.force_max_mN)
             trace.t.append(info.t)
             trace.tip_p.append(w.state.p.copy())
             trace.force_mN.append(info.force_max_mN)
             trace.clearance_mm.append(info.clearance_mm)
-            walls.append((time.perf_counter() - tw) * 1e3)
-        res.n_periods = len(forces)
+            loop.walls.append((time.perf_counter() - tw) * 1e3)
+        return cmd
+
+    def _measure(self, res: TrialResult, trace: TrialTrace, loop: _Loop, cmd: Any,
+                 goal_eye: np.ndarray, elapsed_s: float) -> None:
+        """Fill ``res`` from the world's truth at the stop (errors mm, forces mN, time s)."""
+        w = self.world
+        res.n_periods = len(loop.forces)
         status = cmd.status if cmd is not None and cmd.done else "timeout"
         res.status, res.reason = status, (cmd.reason if cmd is not None else "")
         res.reached = status == "reached"
@@ -345,15 +410,17 @@ class Navigator:
         res.final_clearance_mm = float(w.clearance(p[None])[0])
         res.min_clearance_mm = float(w.log.min_clearance_mm) if w.log.history else math.nan
         res.hit = bool(w.log.hit)
-        res.time_s = float(ctrl.elapsed_s)
-        res.mean_scleral_force_mN = float(np.mean(forces)) if forces else 0.0
+        res.landed = landed(res.xy_error_mm, res.final_clearance_mm,
+                            self.app.protocol.stop_height_mm)
+        res.time_s = float(elapsed_s)
+        res.mean_scleral_force_mN = float(np.mean(loop.forces)) if loop.forces else 0.0
         res.max_scleral_force_mN = float(w.log.max_force_mN)
         offs = w.stage.offsets(np.asarray(trace.t)) if trace.t else np.zeros((1, 3))
         res.max_drift_mm = float(np.max(np.abs(offs[:, :2])))
-        if solve_ms:
-            res.mean_solve_ms = float(np.mean(solve_ms))
-            res.max_solve_ms = float(np.max(solve_ms))
-        res.median_period_wall_ms = float(np.median(walls)) if walls else math.nan
+        if loop.solve_ms:
+            res.mean_solve_ms = float(np.mean(loop.solve_ms))
+            res.max_solve_ms = float(np.max(loop.solve_ms))
+        res.median_period_wall_ms = float(np.median(loop.walls)) if loop.walls else math.nan
 
     def _px_to_mm(self, uv: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) -> robot-frame (x, y) mm on the retina at the trial start."""
@@ -423,11 +490,17 @@ def _mean(vals: list[float]) -> float | None:
 
 def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
               sim_s: float) -> dict[str, Any]:
-    """The ``summary.json`` of one protocol run (fields in ../shared/DESIGN.md and more)."""
+    """The ``summary.json`` of one protocol run (see docs/navigation.md for the fields).
+
+    Errors and clearances in mm, forces in mN, times in s, all from the world's truth;
+    ``reached`` is the controller's belief, ``landed`` the truth's (:func:`landed`).
+    """
     done = [r for r in results if r.status != "failed"]
     reached = [r for r in done if r.reached]
     periods = [r.median_period_wall_ms for r in done]
     paper = PAPER_TABLE_I.get(app.protocol.name)
+    clear = [r.final_clearance_mm for r in done if math.isfinite(r.final_clearance_mm)]
+    limit = float(app.sclera.safe_limit_mN)
     return {
         "protocol": app.protocol.name,
         "controller": app.protocol.controller,
@@ -438,6 +511,9 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "drift": {"kind": app.drift.kind, "amplitude_mm": app.drift.amplitude_mm},
         "n_goals": len(results),
         "reached": len(reached),
+        "landed": sum(r.landed for r in done),
+        "landed_tolerance_mm": LANDED_TOLERANCE_MM,
+        "stop_height_mm": app.protocol.stop_height_mm,
         "failed": len(results) - len(done),
         "timeouts": sum(r.status == "timeout" for r in done),
         "safe_stops": sum(r.status == "safe_stop" for r in done),
@@ -445,10 +521,13 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "mean_x_error_mm": _mean([r.x_error_mm for r in done]),
         "mean_y_error_mm": _mean([r.y_error_mm for r in done]),
         "mean_xy_error_mm": _mean([r.xy_error_mm for r in done]),
+        "final_clearance_mean_mm": _mean(clear),
+        "final_clearance_min_mm": min(clear) if clear else None,
         "mean_time_s": _mean([r.time_s for r in done]),
         "mean_scleral_force_mN": _mean([r.mean_scleral_force_mN for r in done]),
         "max_scleral_force_mN": max((r.max_scleral_force_mN for r in done), default=None),
-        "force_above_safe_limit": any(r.max_scleral_force_mN > SAFE_FORCE_MN for r in done),
+        "safe_limit_mN": limit,
+        "force_above_safe_limit": any(r.max_scleral_force_mN > limit for r in done),
         "mean_geometry_s": _mean([r.geometry_s for r in done]),
         "mean_solve_ms": _mean([r.mean_solve_ms for r in done]),
         "median_period_wall_ms": float(np.median(periods)) if periods else None,
@@ -495,6 +574,8 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
         from tqdm import tqdm
 
         bar = tqdm(total=len(goals), desc=f"navigate {pr.name}", unit="goal")
+    logger.info("navigate %s: %d goals, predictor %s, eye %s seed %d -> %s", pr.name,
+                len(goals), app.predictor.kind, app.eye.kind, app.eye.seed, out)
     t0 = time.perf_counter()
     sim_s = 0.0
     for i in range(len(goals)):
@@ -509,7 +590,9 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
                 rec.close(r)
         results.append(r)
         traces.append(tr)
-        sim_s += r.n_periods / 15.0
+        logger.debug("trial %d: %s (%s), XY error %.4f mm, clearance %.4f mm", i, r.status,
+                     r.reason, r.xy_error_mm, r.final_clearance_mm)
+        sim_s += r.n_periods * nav.period_s
         if bar is not None:
             bar.update(1)
             bar.set_postfix(reached=sum(x.reached for x in results),
@@ -550,8 +633,9 @@ def run_all(overrides: list[str], rows: list[str], output_dir: str) -> list[dict
             network = load_predictor(app.predictor.path, backend=app.predictor.backend)
         s = run_protocol(app, network)
         summaries.append(s)
-        print(json.dumps({k: s[k] for k in ("protocol", "n_goals", "reached", "hits",
-                                            "mean_x_error_mm", "mean_y_error_mm")}), flush=True)
+        logger.info("%s", json.dumps({k: s[k] for k in (
+            "protocol", "n_goals", "reached", "landed", "hits", "mean_x_error_mm",
+            "mean_y_error_mm", "final_clearance_mean_mm")}))
     report.write_report(Path(output_dir), summaries, Path(output_dir))
     return summaries
 
@@ -570,10 +654,10 @@ def main() -> Any:
             rows = list(app.protocol.rows) or list(ALL_PROTOCOLS)
             overrides = [a for a in sys.argv[1:] if "=" in a and not a.startswith("-")]
             run_all(overrides, rows, app.output_dir)
-            print(f"[navigate] report: {os.path.join(app.output_dir, 'report.md')}")
+            print(f"report: {os.path.join(app.output_dir, 'report.md')}")
             return
         s = run_protocol(app)
-        print(f"[navigate] report: {os.path.join(app.output_dir, 'report.md')}", file=sys.stderr)
+        print(f"report: {os.path.join(app.output_dir, 'report.md')}", file=sys.stderr)
         print(json.dumps(s, default=_nan_none))
 
     return _run()
