@@ -8,6 +8,7 @@ their steps here as they land.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import time
@@ -16,6 +17,8 @@ import cv2
 import numpy as np
 
 HEIGHTS_MM = (2.0, 0.5, 0.05)
+
+logger = logging.getLogger(__name__)
 
 
 def render_heights(out_dir: str, seed: int = 3) -> list[dict]:
@@ -53,8 +56,20 @@ def render_heights(out_dir: str, seed: int = 3) -> list[dict]:
 
 
 def _step(title: str) -> float:
-    print(f"\n[demo] {title}", flush=True)
+    logger.info("%s", title)
     return time.time()
+
+
+def navigation_line(kind: str, s: dict) -> str:
+    """One result line of a navigation summary: reached (the controller's belief) beside
+    landed and the final clearance (the world's truth), errors in mm."""
+    def mm(v: float | None) -> str:
+        return "nan" if v is None else f"{v:.3f}"
+
+    return (f"{kind}: {s['reached']}/{s['n_goals']} reached, {s['landed']}/{s['n_goals']} "
+            f"landed, {s['hits']} hits, mean X/Y error {mm(s['mean_x_error_mm'])}/"
+            f"{mm(s['mean_y_error_mm'])} mm, final clearance mean "
+            f"{mm(s['final_clearance_mean_mm'])} / min {mm(s['final_clearance_min_mm'])} mm")
 
 
 def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dict:
@@ -77,7 +92,7 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
     got = run_collect(app)
     paths["recordings"] = os.path.join(rec, "open_sky")
     paths["cache"] = got["cache"]
-    print(f"[demo] {got['n_samples']} samples in {time.time() - t:.0f} s")
+    logger.info("%d samples in %.0f s", got["n_samples"], time.time() - t)
 
     t = _step(f"training a small ResNet-18 for about {train_minutes:g} min, exporting it and "
               "evaluating it by distance group")
@@ -90,7 +105,7 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
     summary = run_train(tr)
     paths["artifact"] = summary["artifact"]
     paths["evaluation"] = summary["evaluation"]["report"]
-    print(f"[demo] trained {summary['epochs']} epochs in {time.time() - t:.0f} s")
+    logger.info("trained %s epochs in %.0f s", summary["epochs"], time.time() - t)
 
     for kind, extra in (("network", [f"predictor.path={summary['artifact']}"]), ("oracle", [])):
         t = _step(f"navigating protocol open_sky_cc to {n_goals} goals with the {kind} predictor")
@@ -101,17 +116,17 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
                                 "protocol.record_every=3"])
         s = run_protocol(nav)
         paths[f"navigate_{kind}"] = os.path.join(nav_dir, "report.md")
-        print(f"[demo] {kind}: {s['reached']}/{s['n_goals']} reached, {s['hits']} hits, mean X/Y "
-              f"error {s['mean_x_error_mm'] or float('nan'):.3f}/"
-              f"{s['mean_y_error_mm'] or float('nan'):.3f} mm ({time.time() - t:.0f} s)")
+        print(f"[demo] {navigation_line(kind, s)} ({time.time() - t:.0f} s)", flush=True)
     return paths
 
 
 def main() -> int:
+    if not logging.getLogger().handlers:  # run as a script: progress at INFO on stderr
+        logging.basicConfig(level=logging.INFO, format="[%(name)s] %(message)s")
     out_dir = os.environ.get("RETNAV_DEMO_DIR", os.path.join("data", "demo"))
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.time()
-    print(f"[demo] rendering both eye kinds at {HEIGHTS_MM} mm -> {out_dir}", flush=True)
+    logger.info("rendering both eye kinds at %s mm -> %s", HEIGHTS_MM, out_dir)
     rows = render_heights(out_dir)
     for r in rows:
         print(

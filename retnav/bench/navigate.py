@@ -1,6 +1,7 @@
 """`retnav-bench navigate`: the closed loop's wall time per control period.
 
-* ``control_period_wall_ms``: median wall time of one 1/15 s control period with the network
+* ``control_period_wall_ms``: median wall time of one control period (``robot.control_rate_hz``,
+  1/15 s by default) with the network
   on this CPU (render, predict at the tracked goal, re-plan, step the world); the goal is
   <= 66 ms, one camera frame, so the loop could drive a real robot. The network is an
   exported ResNet-18 at the default input size; its weights do not change its cost, so an
@@ -11,6 +12,11 @@ The network loop runs ``intact_no_cc`` (the untrained network's constant predict
 make the geometry fit degenerate; the chance constraint adds ~0.25 ms to a solve); the
 geometry step's network batch is ``retnav-bench infer``'s ``geometry_batch_s``.
 Medians over periods; nothing is asserted.
+
+Row fields: ``benchmark`` ("navigate"), ``protocol``, ``n_goals``, ``oracle_period_wall_ms``
+and ``control_period_wall_ms`` (ms per period), ``control_period_ms`` (the simulated period,
+ms), ``realtime_factor_oracle`` (simulated s per wall s) with its goal, ``network`` (what ran),
+``input_size`` (px).
 """
 
 from __future__ import annotations
@@ -50,7 +56,8 @@ def run(small: bool = False, artifact: str | None = None) -> list[dict]:
     o_walls, _ = _periods(oracle, None, n_goals)
     row: dict[str, Any] = {"benchmark": "navigate", "protocol": "intact_mpc_300um",
                            "n_goals": n_goals}
-    period_ms = 1000.0 / 15.0
+    period_ms = 1000.0 / float(oracle.robot.control_rate_hz)
+    row["control_period_ms"] = round(period_ms, 3)
     row["oracle_period_wall_ms"] = round(float(np.median(o_walls)), 2)
     row["realtime_factor_oracle"] = round(period_ms / float(np.median(o_walls)), 1)
     row["goal_realtime_factor_oracle"] = 20.0

@@ -2,7 +2,12 @@
 
 Runs ``force_mpc`` (MPC to several goals) and ``force_drift`` (one goal under +-0.5 mm head
 drift, tracked) with the oracle and prints hits and mean / max scleral force (mN) beside the
-paper's (mean 11.97 mN and < 30 mN in MPC; < 60 mN under drift) and the 115 mN safe limit.
+paper's (mean 11.97 mN and < 30 mN in MPC; < 60 mN under drift) and the safe limit, the
+app's ``sclera.safe_limit_mN`` (115 mN by default).
+
+Row fields: ``benchmark`` ("safety"), ``protocol``, ``n_goals``, ``hits`` and ``reached``
+(counts), ``mean_scleral_force_mN`` / ``max_scleral_force_mN`` (mN, the world's truth),
+``safe_limit_mN`` (mN), ``force_above_safe_limit`` (bool), ``paper`` (the paper's figures, mN).
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ PAPER = {"force_mpc": {"mean_mN": 11.97, "max_below_mN": 30.0},
 
 
 def run(small: bool = False) -> list[dict]:
-    """One JSON row per study. ``small``: 1 goal each."""
+    """One JSON row per study (fields in the module docstring). ``small``: 1 goal each."""
     from retnav.configs import load
     from retnav.nav.runner import run_protocol
 
@@ -24,10 +29,13 @@ def run(small: bool = False) -> list[dict]:
             over = [f"protocol={name}", "progress=false", "report=false", f"output_dir={tmp}"]
             if small:
                 over += ["protocol.n_goals=1", "protocol.max_duration_s=3.0"]
-            s = run_protocol(load("navigate", over))
+            app = load("navigate", over)
+            s = run_protocol(app)
         rows.append({"benchmark": "safety", "protocol": name, "n_goals": s["n_goals"],
                      "hits": s["hits"], "reached": s["reached"],
                      "mean_scleral_force_mN": s["mean_scleral_force_mN"],
                      "max_scleral_force_mN": s["max_scleral_force_mN"],
-                     "safe_limit_mN": 115.0, "paper": PAPER[name]})
+                     "safe_limit_mN": float(app.sclera.safe_limit_mN),
+                     "force_above_safe_limit": bool(s["force_above_safe_limit"]),
+                     "paper": PAPER[name]})
     return rows
