@@ -228,9 +228,7 @@ def test_rcm_ramp_brings_a_displaced_incision_point_back() -> None:
 
 
 def test_with_the_real_chance_constraint() -> None:
-    chance_mod = pytest.importorskip(
-        "retnav.geometry.chance", reason="retnav.geometry.chance not importable yet"
-    )
+    from retnav.geometry import chance as chance_mod  # part of the package: must import
     sc = make_scenario(start_offset=(0.2, 0.1, 0.5), v0=(0.0, 0.0, -2.0))
     Sigma = np.diag([1e-4] * 3 + [1e-8] * 6)  # 10 um centre std, small shape uncertainty
     cc = chance_mod.ChanceConstraint(np.zeros(3), np.eye(3) / EYE_RADIUS_MM, Sigma, alpha=0.99)

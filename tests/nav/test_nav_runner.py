@@ -12,8 +12,15 @@ from retnav.configs import load
 from retnav.nav.config import ALL_PROTOCOLS
 from retnav.nav.runner import Navigator, goal_grid, run_protocol
 
-SUMMARY_KEYS = ("protocol", "n_goals", "reached", "hits", "mean_x_error_mm", "mean_y_error_mm",
-                "mean_time_s", "mean_scleral_force_mN", "max_scleral_force_mN")
+SUMMARY_KEYS = ("protocol", "n_goals", "reached", "landed", "hits", "mean_x_error_mm",
+                "mean_y_error_mm", "final_clearance_mean_mm", "final_clearance_min_mm",
+                "mean_time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "safe_limit_mN")
+#: What the oracle does on the first two goals of each protocol (eye seed 0), measured: the
+#: 1 mm drift's second goal loses the RCM under the drift's worst jerk and stops safely.
+EXPECTED_STATUS = {p: ["reached", "reached"] for p in ALL_PROTOCOLS}
+EXPECTED_STATUS["intact_drift_1mm"] = ["reached", "safe_stop"]
+#: Rows without the chance constraint may touch the retina; the others never do.
+NO_CC = ("open_sky_no_cc", "intact_no_cc")
 
 
 def _app(tmp_path, protocol: str, n: int = 2, *extra: str):
@@ -31,14 +38,28 @@ def test_each_protocol_runs_end_to_end_with_the_oracle(tmp_path, protocol) -> No
     assert s["protocol"] == protocol and s["n_goals"] == 2
     assert json.loads((out / "summary.json").read_text())["protocol"] == protocol
     rows = list(csv.DictReader(open(out / "trials.csv")))
-    assert len(rows) == 2 and {r["status"] for r in rows} <= {"reached", "timeout", "safe_stop",
-                                                               "failed"}
+    assert [r["status"] for r in rows] == EXPECTED_STATUS[protocol], [r["reason"] for r in rows]
     assert s["failed"] == 0, s["errors"]
-    # physical sanity on the truth: forces never above the safe limit, errors finite
-    assert s["max_scleral_force_mN"] < 115.0
+    assert s["reached"] == EXPECTED_STATUS[protocol].count("reached")
+    if protocol not in NO_CC:
+        assert s["hits"] == 0
+    # the oracle lands every goal it reaches: within 0.05 mm in XY, just above the retina
+    assert s["landed"] == s["reached"]
+    for r in rows:
+        if r["status"] == "reached":
+            assert r["landed"] == "True"
+            assert float(r["xy_error_mm"]) <= 0.05
+            assert 0.0 < float(r["final_clearance_mm"]) <= app.protocol.stop_height_mm + 0.05
+    clear = [float(r["final_clearance_mm"]) for r in rows]
+    assert s["final_clearance_min_mm"] == pytest.approx(min(clear), abs=1e-6)
+    assert s["final_clearance_mean_mm"] == pytest.approx(np.mean(clear), abs=1e-6)
+    # physical sanity on the truth: forces never above the sclera's safe limit
+    assert s["safe_limit_mN"] == app.sclera.safe_limit_mN == 115.0
+    assert s["max_scleral_force_mN"] < s["safe_limit_mN"] and not s["force_above_safe_limit"]
     assert np.isfinite(s["mean_x_error_mm"]) and np.isfinite(s["mean_y_error_mm"])
     report = (out / "report.md").read_text()
-    assert "| protocol | goals | reached |" in report and protocol in report
+    assert "| protocol | predictor | goals | reached | landed |" in report
+    assert f"| {protocol} | oracle | 2 | {s['reached']} | {s['landed']} |" in report
     for png in ("landing.png", "forces.png", "side.png"):
         assert (out / png).stat().st_size > 10_000, png
 
@@ -58,7 +79,8 @@ def test_a_goal_off_the_view_fails_alone_with_a_clear_error(tmp_path) -> None:
     corner, _ = nav.run_trial(1, np.array([2.0, 2.0]))  # its 200 samples leave the image
     assert corner.status == "failed" and "outside the 640x480 image" in corner.error
     good, _ = nav.run_trial(2, np.array([320.0, 240.0]))
-    assert good.status in ("reached", "timeout", "safe_stop") and not good.error
+    assert good.status == "reached" and good.reached and not good.error, good.reason
+    assert good.landed and good.xy_error_mm <= 0.05
 
 
 def test_goal_grid_spans_the_area() -> None:
@@ -103,3 +125,119 @@ def test_protocol_all_runs_rows_through_the_cli(tmp_path) -> None:
     report = (out / "report.md").read_text()
     assert "intact_mpc_300um" in report and "open_sky_cc" in report
     assert "intact_mpc_300um/landing.png" in report
+
+
+def test_landed_is_near_the_goal_in_xy_above_the_retina_and_not_too_high() -> None:
+    from retnav.nav.runner import landed
+
+    assert landed(0.05, 0.10, 0.1)               # on both edges: 0.05 mm XY, 0.1 + 0 mm high
+    assert landed(0.0, 0.15, 0.1)                # stop distance + 0.05 mm
+    assert not landed(0.0501, 0.05, 0.1)         # too far in XY (the norm)
+    assert not landed(0.01, 0.1501, 0.1)         # stopped too high
+    assert not landed(0.01, 0.0, 0.1)            # on the retina
+    assert not landed(0.01, -0.02, 0.1)          # inside it
+    assert landed(0.01, 0.33, 0.3) and not landed(0.01, 0.36, 0.3)
+    assert not landed(float("nan"), 0.1, 0.1)
+
+
+def test_a_low_sclera_safe_limit_is_the_one_the_summary_uses(tmp_path) -> None:
+    s = run_protocol(_app(tmp_path, "intact_mpc_300um", 1, "sclera.safe_limit_mN=0.1",
+                          "report=false"))
+    assert s["safe_limit_mN"] == 0.1
+    assert s["max_scleral_force_mN"] > 0.1 and s["force_above_safe_limit"]
+
+
+def test_the_control_rate_comes_from_the_robot_config(tmp_path) -> None:
+    """robot.control_rate_hz=10: the world, the controller and the runner step 0.1 s."""
+    for protocol in ("intact_mpc_300um", "open_sky_cc"):
+        app = _app(tmp_path, protocol, 1, "robot.control_rate_hz=10", "report=false").validate()
+        nav = Navigator(app)
+        assert nav.world.robot.period == pytest.approx(0.1)
+        assert nav.period_s == pytest.approx(0.1)
+        ctrl = nav.controller()
+        assert ctrl.config.control_period_s == pytest.approx(0.1)
+        assert ctrl.config.a_max_mm_s2 == app.robot.a_max_mm_s2
+        assert ctrl.config.v_max_mm_s == app.robot.v_max_mm_s
+        res, trace = nav.run_trial(0, np.array([320.0, 240.0]))
+        assert res.status == "reached", res.reason
+        # world time, controller time and the runner's count of periods agree
+        assert np.allclose(np.diff(trace.t), 0.1)
+        assert trace.t[-1] == pytest.approx(res.n_periods * 0.1)
+        assert res.time_s == pytest.approx(res.n_periods * 0.1)
+        s = run_protocol(app)
+        assert s["simulated_s"] == pytest.approx(s["n_goals"] * res.n_periods * 0.1, abs=0.01)
+
+
+def test_controller_fields_owned_by_the_robot_or_protocol_are_refused(tmp_path) -> None:
+    from retnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"controller.control_period_s.*robot.control_rate_hz"):
+        _app(tmp_path, "intact_mpc_300um", 1, "controller.control_period_s=0.1")
+    with pytest.raises(ConfigError, match=r"controller.a_max_mm_s2.*robot.a_max_mm_s2"):
+        _app(tmp_path, "intact_mpc_300um", 1, "controller.a_max_mm_s2=5.0")
+    with pytest.raises(ConfigError, match=r"controller.stop_distance_mm.*protocol"):
+        _app(tmp_path, "intact_mpc_300um", 1, "controller.stop_distance_mm=0.2")
+    # the controller's own options pass through to the controller
+    app = _app(tmp_path, "intact_mpc_300um", 1, "controller.funnel_slope=5.0",
+               "controller.weights.w_track=2.0", "protocol.stop_distance_mm=0.2")
+    cfg = Navigator(app).controller().config
+    assert (cfg.funnel_slope, cfg.weights.w_track, cfg.stop_distance_mm) == (5.0, 2.0, 0.2)
+
+
+class _StubNetwork:
+    """Just the sidecar: the eye-kind check runs before any prediction."""
+
+    def __init__(self, training: dict | None) -> None:
+        self.meta = {"training": training} if training is not None else {}
+
+
+def _network_app(tmp_path, *extra: str):
+    return load("navigate", ["protocol=intact_mpc_300um", "predictor=network",
+                             "predictor.path=/models/open_sky_artifact", "protocol.n_goals=1",
+                             f"output_dir={tmp_path}", "progress=false", *extra])
+
+
+def test_a_network_of_another_eye_kind_is_refused(tmp_path) -> None:
+    from retnav.errors import ConfigError
+
+    app = _network_app(tmp_path)
+    with pytest.raises(ConfigError) as err:
+        Navigator(app, _StubNetwork({"cache_eye_kinds": ["open_sky"]}))
+    msg = str(err.value)
+    assert err.value.field == "predictor.path" and "/models/open_sky_artifact" in msg
+    assert "['open_sky']" in msg and "'intact'" in msg
+    assert "predictor.allow_eye_kind_mismatch=true" in msg
+    # the right kind passes
+    Navigator(app, _StubNetwork({"cache_eye_kinds": ["intact", "open_sky"]}))
+
+
+def test_the_eye_kind_override_and_a_sidecar_without_kinds_warn(tmp_path, caplog) -> None:
+    import logging
+
+    app = _network_app(tmp_path, "predictor.allow_eye_kind_mismatch=true")
+    with caplog.at_level(logging.WARNING, logger="retnav.nav.runner"):
+        Navigator(app, _StubNetwork({"cache_eye_kinds": ["open_sky"]}))
+    assert "allow_eye_kind_mismatch=true" in caplog.text and "open_sky" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="retnav.nav.runner"):
+        Navigator(_network_app(tmp_path), _StubNetwork(None))
+    assert "names no training eye kinds" in caplog.text
+
+
+def test_the_report_names_the_predictor_of_each_row(tmp_path) -> None:
+    from retnav.nav.report import predictor_label, write_report
+
+    base = {"n_goals": 1, "reached": 1, "landed": 1, "hits": 0, "mean_x_error_mm": 0.01,
+            "mean_y_error_mm": 0.01, "final_clearance_mean_mm": 0.08,
+            "final_clearance_min_mm": 0.07, "mean_time_s": 4.0, "mean_scleral_force_mN": 1.0,
+            "max_scleral_force_mN": 2.0, "failed": 0, "timeouts": 0, "safe_stops": 0,
+            "errors": [], "eye_seed": 0, "force_above_safe_limit": False,
+            "safe_limit_mN": 115.0}
+    rows = [dict(base, protocol="open_sky_cc", predictor="network",
+                 predictor_path="data/runs/x/artifact"),
+            dict(base, protocol="intact_mpc_300um", predictor="oracle", predictor_path=None)]
+    assert predictor_label(rows[0]) == "network (`data/runs/x/artifact`)"
+    text = write_report(tmp_path, rows, tmp_path).read_text()
+    assert "| open_sky_cc | network (`data/runs/x/artifact`) | 1 | 1 | 1 |" in text
+    assert "| intact_mpc_300um | oracle | 1 | 1 | 1 |" in text
+    assert "0.080 / 0.070" in text
