@@ -239,3 +239,33 @@ def test_open_sky_scheme() -> None:
     assert cmds[-1].status == "reached" and "completed" in cmds[-1].reason
     assert np.linalg.norm(x.p - (sc.goal + np.array([0, 0, 0.05]))) < 0.02
     assert worst_g < 0.0
+
+
+def test_the_funnel_raises_the_goal_with_the_xy_error() -> None:
+    """Raise = min(height, slope * max(0, |d_xy| - tolerance)) along hover_direction."""
+    sc = make_scenario(start_offset=(0.5, -0.3, 3.0))
+    cfg = MPCConfig(funnel_slope=30.0, funnel_height_mm=0.6, funnel_tolerance_mm=0.011)
+    ctrl = MPCController(cfg)
+    p = sc.x0.p
+    below = p + np.array([0.0, 0.0, -1.0])
+    for dxy, want in (((0.3, 0.4), 0.6), ((0.02, 0.0), 30.0 * 0.009), ((0.006, 0.008), 0.0)):
+        goal = below + np.array([dxy[0], dxy[1], 0.0])
+        np.testing.assert_allclose(ctrl.shaped_goal(sc.x0, goal), goal + [0.0, 0.0, want],
+                                   atol=1e-12)
+    off = MPCController(MPCConfig())  # default: no funnel
+    goal = below + np.array([0.3, 0.4, 0.0])
+    np.testing.assert_array_equal(off.shaped_goal(sc.x0, goal), goal)
+    # step() plans to the shaped goal's hover point; the stop rule sees the true distance
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    cmd = ctrl.step(sc.x0, sc.goal, float(np.linalg.norm(sc.goal - p)), None, sc.p_s)
+    assert cmd.status == "running"
+    np.testing.assert_allclose(ctrl.problem.goal,
+                               ctrl.hover_point(ctrl.shaped_goal(sc.x0, sc.goal)), atol=1e-12)
+    assert ctrl.problem.goal[2] == pytest.approx(sc.goal[2] + 0.6 + cfg.hover_offset_mm)
+
+
+def test_funnel_options_are_validated() -> None:
+    for kw in ({"funnel_slope": -1.0}, {"funnel_height_mm": float("nan")},
+               {"funnel_tolerance_mm": True}):
+        with pytest.raises(ConfigError, match=next(iter(kw))):
+            MPCConfig(**kw)

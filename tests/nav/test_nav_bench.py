@@ -1,27 +1,50 @@
-"""`retnav-bench navigate` and `safety` run at tiny size and print what they promise."""
+"""`retnav-bench navigate` and `safety` at tiny size: their JSON fields, units and values."""
 
 from __future__ import annotations
 
 import math
 
+import pytest
+
 from retnav.bench import navigate as bench_navigate
 from retnav.bench import safety as bench_safety
 
 
-def _pos(v) -> bool:
-    return isinstance(v, float) and math.isfinite(v) and v > 0
-
-
 def test_navigate_benchmark_small() -> None:
     (row,) = bench_navigate.run(small=True)
-    assert row["benchmark"] == "navigate"
-    assert _pos(row["control_period_wall_ms"]) and _pos(row["realtime_factor_oracle"])
+    assert set(row) >= {"benchmark", "protocol", "n_goals", "oracle_period_wall_ms",
+                        "realtime_factor_oracle", "goal_realtime_factor_oracle",
+                        "control_period_wall_ms", "goal_control_period_wall_ms",
+                        "control_period_ms", "network", "input_size"}
+    assert (row["benchmark"], row["protocol"], row["n_goals"]) == ("navigate",
+                                                                   "intact_mpc_300um", 1)
+    # the simulated period is the robot's (15 Hz by default), in ms
+    assert row["control_period_ms"] == pytest.approx(1000.0 / 15.0, abs=1e-3)
+    assert row["goal_control_period_wall_ms"] == 66.7 and row["goal_realtime_factor_oracle"] == 20
+    # the real-time factor is simulated time per wall time: period / wall time of a period
+    assert row["realtime_factor_oracle"] == pytest.approx(
+        row["control_period_ms"] / row["oracle_period_wall_ms"], rel=0.02)
+    # wall times per period in ms: a period costs at least a solve (> 0.1 ms) and, with the
+    # oracle on 2 cores, far less than a second
+    assert 0.1 < row["oracle_period_wall_ms"] < 1000.0
     # the oracle loop renders nothing, so it is cheaper per period than the network loop
     assert row["oracle_period_wall_ms"] < row["control_period_wall_ms"]
+    assert row["network"].startswith("untrained ResNet-18") and row["input_size"] == 128
 
 
 def test_safety_benchmark_small() -> None:
     rows = bench_safety.run(small=True)
     assert [r["protocol"] for r in rows] == ["force_mpc", "force_drift"]
     for r in rows:
-        assert 0.0 <= r["max_scleral_force_mN"] < r["safe_limit_mN"]
+        assert set(r) == {"benchmark", "protocol", "n_goals", "hits", "reached",
+                          "mean_scleral_force_mN", "max_scleral_force_mN", "safe_limit_mN",
+                          "force_above_safe_limit", "paper"}
+        assert r["benchmark"] == "safety" and r["n_goals"] == 1
+        assert r["paper"] == bench_safety.PAPER[r["protocol"]]
+        # the limit is the sclera config's (mN), and the oracle stays far below it
+        assert r["safe_limit_mN"] == 115.0 and r["force_above_safe_limit"] is False
+        assert r["hits"] == 0 and 0 <= r["reached"] <= 1
+        assert isinstance(r["mean_scleral_force_mN"], float)
+        assert math.isfinite(r["mean_scleral_force_mN"])
+        assert 0.0 < r["mean_scleral_force_mN"] <= r["max_scleral_force_mN"]
+        assert r["max_scleral_force_mN"] < r["paper"]["max_below_mN"]
