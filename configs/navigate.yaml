@@ -12,7 +12,7 @@ defaults:
   - predictor: oracle
   - protocol: intact_mpc_300um
   - controller: default
-  - override hydra/job_logging: none
+  - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
   - _self_
 output_dir: data/navigate/${protocol.name}

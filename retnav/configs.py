@@ -28,6 +28,7 @@ from retnav.errors import RetnavError
 from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
 from retnav.model.config import register_configs as register_model
+from retnav.nav import config as nav_config
 from retnav.sim.config import (
     CameraConfig,
     DriftConfig,
@@ -41,10 +42,6 @@ from retnav.sim.config import (
 from retnav.tracking.config import FlowConfig
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
-
-# Last, because retnav/nav/config.py still imports WorldApp from this module (bound above);
-# once it imports it from retnav.sim.config this can join the sorted block above.
-from retnav.nav import config as nav_config  # noqa: E402
 
 __all__ = [
     "CONFIG_DIR", "CollectApp", "EvaluateApp", "FlowConfig", "PrepareApp", "RenderApp",

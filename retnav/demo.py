@@ -79,8 +79,8 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
     """
     from retnav.cli import run_collect
     from retnav.configs import load
-    from retnav.model.train import run_train
     from retnav.nav.runner import run_protocol
+    from retnav.pipelines import train_export_evaluate as run_train
 
     paths: dict = {}
     t = _step("collecting 2 open-sky eyes x 10 straight-line trajectories to MCAP, then the "

@@ -11,12 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from retnav.configs import WorldApp
 from retnav.control.baselines import CONTROLLER_KINDS
 from retnav.control.costs import CostWeights
 from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
-from retnav.tracking.flow import FlowConfig
+from retnav.sim.config import WorldApp
+from retnav.tracking.config import FlowConfig
 from retnav.validate import boolean, choice, integer, number, vector
 
 PREDICTOR_KINDS = ("oracle", "network")

@@ -31,6 +31,7 @@ from retnav.atomic import atomic_target, atomic_write_text
 from retnav.dynamics import TipState
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
+from retnav.runinfo import write_run_files
 from retnav.sim.stage import Stage
 from retnav.sim.world import World
 
@@ -563,6 +564,7 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
     pr = app.protocol
     out = Path(app.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    run_files = write_run_files(out, app)
     nav = Navigator(app, network)
     w = nav.world
     center = np.asarray(pr.goal_center_px, float) if pr.goal_center_px is not None else \
@@ -604,6 +606,7 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
     if bar is not None:
         bar.close()
     summary = summarise(app, results, time.perf_counter() - t0, sim_s)
+    summary.update(run_files)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False,
                                                    default=_nan_none))
     if app.report:

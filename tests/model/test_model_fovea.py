@@ -138,7 +138,7 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     """The whole chain on both eye kinds: a fovea network trains, exports, evaluates and
     drives a navigation trial (its accuracy is not the point at this size)."""
     from retnav.model.export import load_predictor
-    from retnav.model.train import run_train
+    from retnav.pipelines import train_export_evaluate
 
     kind, cache, _ = tiny_fovea_cache
     run = tmp_path / "run"
@@ -146,7 +146,7 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
                          "model.input_size=32", "trainer.max_epochs=1",
                          "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
                          "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
-    s = run_train(app)
+    s = train_export_evaluate(app)
     pred = load_predictor(s["artifact"])
     assert pred.fusion == "fovea"
     assert (run / "eval" / "errors.csv").is_file()
