@@ -15,7 +15,7 @@ CONSTRAINTS :=
 endif
 
 .PHONY: demo test test-all lint bench clean install cpu-recipe cpu-recipe-open-sky \
-	cpu-recipe-intact table1
+	cpu-recipe-intact table1 table1-network
 
 install: $(STAMP)
 
@@ -70,9 +70,22 @@ cpu-recipe-intact: $(STAMP)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small_intact
 
 # The paper's Table I and force studies in simulation (oracle by default; ARTIFACT=... for a net).
+# With ARTIFACT, the rows of the eye kind the network was trained on.
 table1: $(STAMP)
 	$(VENV)/bin/retnav-navigate protocol=all output_dir=data/navigate/all \
 		$(if $(ARTIFACT),predictor=network predictor.path=$(ARTIFACT),predictor=oracle)
+
+# The headline: Table I driven by the CPU recipe's networks, each on its kind's held-out eye
+# (seed 100, light pipe outside the training range), 20 goals a row.
+OS_ART ?= data/runs/cpu_small/artifact
+IN_ART ?= data/runs/cpu_small_intact/artifact
+table1-network: $(STAMP)
+	$(VENV)/bin/retnav-navigate protocol=all predictor=network predictor.path=$(OS_ART) \
+		eye.seed=100 'eye.light.azimuth_deg=[45.0,55.0]' progress=false \
+		output_dir=data/navigate/network_open_sky
+	$(VENV)/bin/retnav-navigate protocol=all predictor=network predictor.path=$(IN_ART) \
+		eye.seed=100 'eye.light.azimuth_deg=[225.0,235.0]' progress=false \
+		output_dir=data/navigate/network_intact
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -88,20 +88,23 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
     rec = os.path.join(out_dir, "recordings")
     app = load("collect", ["eye=open_sky", "eye.seed=100", "collect.num_eyes=2",
                            "collect.trajectories_per_eye=10", f"output_dir={rec}", "stage=all",
-                           "collect.workers=2"])
+                           "collect.workers=2", "prepare.input=fovea", "prepare.image_size=96",
+                           "prepare.far_stride=2"])
     got = run_collect(app)
     paths["recordings"] = os.path.join(rec, "open_sky")
     paths["cache"] = got["cache"]
     logger.info("%d samples in %.0f s", got["n_samples"], time.time() - t)
 
-    t = _step(f"training a small ResNet-18 for about {train_minutes:g} min, exporting it and "
+    t = _step(f"training the fovea ResNet-18 for about {train_minutes:g} min, exporting it and "
               "evaluating it by distance group")
     run_dir = os.path.join(out_dir, "run")
     tr = load("train", [f"data.cache_dir={got['cache']}", f"output_dir={run_dir}",
-                        "trainer.max_epochs=40", f"max_time_min={train_minutes}",
+                        "model=resnet18_fovea", "model.schedule=time_cosine",
+                        "trainer.max_epochs=1000", f"max_time_min={train_minutes}",
                         "data.batch_size=32", "trainer.log_every_n_steps=10",
                         "checkpoint_every_n_steps=50", "eval_max_samples=400",
-                        "model.lr=0.002"])
+                        "model.lr=0.002", "model.label_sigma_bins=2.0",
+                        "trainer.precision=bf16-mixed"])
     summary = run_train(tr)
     paths["artifact"] = summary["artifact"]
     paths["evaluation"] = summary["evaluation"]["report"]

@@ -1,8 +1,9 @@
 """`retnav-bench infer`: prediction latency of the goal-conditioned network on this machine.
 
 Measures the full :class:`retnav.model.predictor.NetworkPredictor` path (resize of a
-full-resolution frame, goal scaling, one batched forward, decoding) for an untrained network
-at the default input size, for both fusions and for each backend:
+full-resolution frame or the fovea's crops, goal scaling, one batched forward, decoding) for an
+untrained network, for the fovea (96 px views, the CPU recipe's network; the headline), the
+paper's early fusion and the late fusion (128 px), and for each backend:
 
 * ``torch`` - the eager PyTorch graph (no export);
 * ``torchscript`` and ``onnx`` - the exported artifact loaded with ``load_predictor``
@@ -32,6 +33,8 @@ from retnav.model.predictor import NetworkPredictor
 N_GEOMETRY_GOALS = 200
 GOAL_BATCH1_MS = 15.0
 GOAL_GEOMETRY_BATCH_S = 1.0
+FOVEA_SIZE = 96
+FUSIONS = ("fovea", "early", "late")
 
 
 def _median_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> float:
@@ -55,8 +58,17 @@ def _eager_predictor(module: RetNavModule) -> NetworkPredictor:
 
     cfg = module.cfg
     meta = {"input_size": cfg.input_size, "bin_spec": cfg.bin_spec().to_dict(),
-            "fusion": cfg.fusion}
+            "fusion": cfg.fusion, "fovea": {"factors": list(cfg.fovea_factors),
+                                            "frame_hw": list(cfg.frame_hw)}}
     return NetworkPredictor(run, meta, max_batch=256)
+
+
+def _model_config(fusion: str, size: int, src_hw: tuple[int, int]) -> ModelConfig:
+    if fusion == "fovea":
+        # The CPU recipe's fovea (configs/model/resnet18_fovea.yaml): 96 px views.
+        return ModelConfig(fusion="fovea", input_size=FOVEA_SIZE if size > 32 else size,
+                           frame_hw=list(src_hw))
+    return ModelConfig(fusion=fusion, input_size=size)
 
 
 def run(small: bool = False) -> list[dict]:
@@ -85,8 +97,8 @@ def run(small: bool = False) -> list[dict]:
     }
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
-        for fusion in ("early", "late"):
-            module = RetNavModule(ModelConfig(fusion=fusion, input_size=size)).eval()
+        for fusion in FUSIONS:
+            module = RetNavModule(_model_config(fusion, size, src_hw)).eval()
             preds: dict[str, NetworkPredictor] = {"torch": _eager_predictor(module)}
             if "torchscript" in backends or "onnx" in backends:
                 art = export_model(module, f"{tmp}/{fusion}", cache_manifest_hash=None)
@@ -95,14 +107,20 @@ def run(small: bool = False) -> list[dict]:
                         preds[b] = load_predictor(art, backend=b)
             for b, pred in preds.items():
                 b1 = _median_s(lambda p=pred: p.predict(frame, one), 3 if small else 30)
-                reps = 1 if small else (3 if fusion == "early" else 10)
+                per_goal = fusion != "late"  # one backbone pass per goal
+                reps = 1 if small else (3 if per_goal else 10)
                 geo = _median_s(lambda p=pred: p.predict(frame, many), reps,
-                                warmup=1 if small or fusion == "early" else 2)
+                                warmup=1 if small or per_goal else 2)
                 row[f"{fusion}_{b}_batch1_ms"] = round(b1 * 1e3, 3)
                 row[f"{fusion}_{b}_geometry_batch_s"] = round(geo, 4)
-    row["batch1_ms"] = row[f"early_{headline}_batch1_ms"]
+    # The headline is the CPU recipe's network, the fovea; the paper's early fusion and the
+    # late fusion are kept beside it.
+    row["batch1_ms"] = row[f"fovea_{headline}_batch1_ms"]
+    row["geometry_batch_s"] = row[f"fovea_{headline}_geometry_batch_s"]
+    row["fovea_input_size"] = FOVEA_SIZE if size > 32 else size
+    row["batch1_early_fusion_ms"] = row[f"early_{headline}_batch1_ms"]
+    row["geometry_batch_early_fusion_s"] = row[f"early_{headline}_geometry_batch_s"]
     row["batch1_late_fusion_ms"] = row[f"late_{headline}_batch1_ms"]
-    row["geometry_batch_s"] = row[f"early_{headline}_geometry_batch_s"]
     row["geometry_batch_late_fusion_s"] = row[f"late_{headline}_geometry_batch_s"]
     row["goal_batch1_ms"] = GOAL_BATCH1_MS
     row["goal_geometry_batch_s"] = GOAL_GEOMETRY_BATCH_S

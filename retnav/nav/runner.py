@@ -636,6 +636,13 @@ def run_all(overrides: list[str], rows: list[str], output_dir: str) -> list[dict
             from retnav.model.export import load_predictor
 
             network = load_predictor(app.predictor.path, backend=app.predictor.backend)
+        if network is not None and not app.predictor.allow_eye_kind_mismatch:
+            kinds = (network.meta.get("training") or {}).get("cache_eye_kinds")
+            if kinds and app.eye.kind not in kinds:
+                # A network runs the rows of the eye kinds it was trained on.
+                logger.warning("skipping %s: a %s eye, and the network was trained on %s",
+                               name, app.eye.kind, kinds)
+                continue
         s = run_protocol(app, network)
         summaries.append(s)
         logger.info("%s", json.dumps({k: s[k] for k in (

@@ -22,8 +22,9 @@ def test_navigate_benchmark_small() -> None:
     assert row["control_period_ms"] == pytest.approx(1000.0 / 15.0, abs=1e-3)
     assert row["goal_control_period_wall_ms"] == 66.7 and row["goal_realtime_factor_oracle"] == 20
     # the real-time factor is simulated time per wall time: period / wall time of a period
+    # (both rounded: the factor to 0.1, the wall time to 0.01 ms)
     assert row["realtime_factor_oracle"] == pytest.approx(
-        row["control_period_ms"] / row["oracle_period_wall_ms"], rel=0.02)
+        row["control_period_ms"] / row["oracle_period_wall_ms"], rel=0.01, abs=0.051)
     # wall times per period in ms: a period costs at least a solve (> 0.1 ms) and, with the
     # oracle on 2 cores, far less than a second
     assert 0.1 < row["oracle_period_wall_ms"] < 1000.0
