@@ -81,12 +81,12 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
             rec = read_recording(p, with_images=False)
             if not rec.states:
                 raise DataError(f"{p}: the recording holds no frames")
-            good.append((p, _keep_rows(_labels(p, rec)[2], cfg)))
+            good.append((p, len(_sample_plan(_labels(p, rec), cfg, rec)[0])))
         except DataError as exc:
             bad.append({"path": p, "error": str(exc)})
     if not good:
         raise DataError("no usable recording; problems:\n  " + "\n  ".join(b["error"] for b in bad))
-    n_total = sum(len(keep) for _, keep in good)
+    n_total = sum(n for _, n in good)
     s = cfg.image_size
     fovea = cfg.input == "fovea"
     img_shape = (len(cfg.fovea_factors), s, s, 3) if fovea else (s, s, 3)
@@ -111,7 +111,7 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         from tqdm import tqdm
 
         bar = tqdm(total=n_total, desc="prepare", unit="frame", dynamic_ncols=True)
-    for p, keep in good:
+    for p, n_planned in good:
         try:
             rec = read_recording(p, with_images=True)
         except DataError as exc:  # changed or damaged between the passes
@@ -120,21 +120,24 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         meta = rec.metadata
         src_hw = (int(meta["camera"]["height"]), int(meta["camera"]["width"]))
         eye_seed = int(meta["retnav"]["eye_seed"])
-        traj, _, d, goal = _labels(p, rec)
-        if len(keep) and keep[-1] >= len(d):
+        labels = _labels(p, rec)
+        keep, d, goal = _sample_plan(labels, cfg, rec)
+        if len(keep) != n_planned:
             bad.append({"path": p, "error": f"{p}: changed between the passes"})
             continue
-        traj, d, goal = traj[keep], d[keep], goal[keep]
+        traj = labels[0][keep]
         states = [rec.states[i] for i in keep]
         n = len(keep)
         idx, ok, report = bin_labels(d, spec)
         reports.append(report)
         sl = slice(row, row + n)
-        for i, src in enumerate(keep):
-            bgr = cv2.imdecode(np.frombuffer(rec.images[src], np.uint8), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
-            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        last, rgb = -1, None
+        for i, src in enumerate(keep):  # sorted by frame: each frame is decoded once
+            if src != last:
+                bgr = cv2.imdecode(np.frombuffer(rec.images[src], np.uint8), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
+                rgb, last = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), src
             if fovea:
                 arr["images"][row + i] = fovea_views(rgb, goal[i:i + 1], s, cfg.fovea_factors)[0]
             else:
@@ -235,6 +238,45 @@ def _labels(p: str, rec: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
             raise DataError(f"{p}: trajectory {t} has no end event with its goal")
         goal[sel] = goal_by_traj[int(t)]
     return traj, tips, d, goal
+
+
+def _sample_plan(labels: tuple[np.ndarray, ...], cfg: PrepareConfig, rec: Any
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The samples a recording contributes: (frame index (M,), d (M, 3) mm, goal (M, 2) px),
+    sorted by frame.
+
+    Each kept frame (:func:`_keep_rows`) with its own trajectory's goal, and, with
+    ``cross_goals`` > 0, up to that many *cross-goal* samples per frame: the same frame
+    paired with the goal of another trajectory of the same eye whose hover point lies within
+    ``cross_radius_mm`` of the tip, labelled d = that hover point - tip (the eye does not
+    move during collection, so the hover point is where it was). Along one straight-line
+    trajectory d_z is a fixed multiple of the XY offset, so a network can read depth off the
+    XY offset once it recognises the goal's surroundings, instead of off the shadow; pairing
+    one goal with tips of many trajectories, at many heights, takes that shortcut away.
+    """
+    traj, tips, d, goal = labels
+    keep = _keep_rows(d, cfg)
+    if cfg.cross_goals <= 0:
+        return keep, d[keep], goal[keep]
+    ends = {int(t): int(np.flatnonzero(traj == t)[-1]) for t in np.unique(traj)}
+    hover = np.array([tips[i] for i in ends.values()])  # (T, 3) mm, p_last per trajectory
+    hover_goal = np.array([goal[i] for i in ends.values()])
+    hover_traj = np.array(list(ends))
+    seed = int(rec.metadata["retnav"]["eye_seed"])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC205]))
+    src, dd, gg = [keep], [d[keep]], [goal[keep]]
+    for i in keep:
+        cand = np.flatnonzero((np.linalg.norm(hover - tips[i], axis=1) < cfg.cross_radius_mm)
+                              & (hover_traj != traj[i]))
+        if len(cand) == 0:
+            continue
+        pick = rng.choice(cand, size=min(cfg.cross_goals, len(cand)), replace=False)
+        src.append(np.full(len(pick), i))
+        dd.append(hover[pick] - tips[i])
+        gg.append(hover_goal[pick])
+    s_all = np.concatenate(src)
+    order = np.argsort(s_all, kind="stable")
+    return s_all[order], np.concatenate(dd)[order], np.concatenate(gg)[order]
 
 
 def _keep_rows(d: np.ndarray, cfg: PrepareConfig) -> np.ndarray:

@@ -87,6 +87,8 @@ class PrepareConfig:
     fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
     far_mm: float = 3.0
     far_stride: int = 1
+    cross_goals: int = 0
+    cross_radius_mm: float = 2.5
 
     def validate(self, prefix: str = "prepare.") -> None:
         check.integer(f"{prefix}image_size", self.image_size, 16, 1024)
@@ -106,6 +108,8 @@ class PrepareConfig:
                               "increasing distinct integers in [1, 16], e.g. [1, 2, 4]")
         check.number(f"{prefix}far_mm", self.far_mm, 0.0, 20.0, lo_open=True, unit=" mm")
         check.integer(f"{prefix}far_stride", self.far_stride, lo=1)
+        check.integer(f"{prefix}cross_goals", self.cross_goals, 0, 16)
+        check.positive(f"{prefix}cross_radius_mm", self.cross_radius_mm, " mm")
 
     def input_spec(self) -> dict[str, Any]:
         """What the cache's ``images`` hold, as recorded in its manifest."""
