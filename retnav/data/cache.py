@@ -74,36 +74,12 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
     """
     cfg.validate()
     spec = cfg.bin_spec()
-    paths = _sources(inputs)
-    good, bad = [], []
-    for p in paths:  # pass 1: states only, to size the arrays and find the bad files
-        try:
-            rec = read_recording(p, with_images=False)
-            if not rec.states:
-                raise DataError(f"{p}: the recording holds no frames")
-            good.append((p, len(_sample_plan(_labels(p, rec), cfg, rec)[0])))
-        except DataError as exc:
-            bad.append({"path": p, "error": str(exc)})
-    if not good:
-        raise DataError("no usable recording; problems:\n  " + "\n  ".join(b["error"] for b in bad))
+    good, bad = _scan(_sources(inputs), cfg)
     n_total = sum(n for _, n in good)
-    s = cfg.image_size
-    fovea = cfg.input == "fovea"
-    img_shape = (len(cfg.fovea_factors), s, s, 3) if fovea else (s, s, 3)
     tmp = out_dir.rstrip("/") + ".tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     os.makedirs(tmp)
-    mm = np.lib.format.open_memmap
-    arr = {
-        "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n_total, *img_shape)),
-        "goal_px": np.zeros((n_total, 2), np.float32),
-        "d": np.zeros((n_total, 3), np.float32),
-        "y": np.zeros((n_total, 3), np.int64),
-        "in_range": np.zeros(n_total, bool),
-        "traj_id": np.zeros(n_total, np.int64),
-        "eye_id": np.zeros(n_total, np.int64),
-        "clearance": np.zeros(n_total, np.float32),
-    }
+    arr = _allocate(tmp, n_total, cfg)
     sources, reports = [], []
     row, traj_base = 0, 0
     bar = None
@@ -114,61 +90,114 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
     for p, n_planned in good:
         try:
             rec = read_recording(p, with_images=True)
+            source, report = _write_recording(p, rec, n_planned, arr, row, traj_base, cfg,
+                                              spec, bar)
         except DataError as exc:  # changed or damaged between the passes
             bad.append({"path": p, "error": str(exc)})
             continue
-        meta = rec.metadata
-        src_hw = (int(meta["camera"]["height"]), int(meta["camera"]["width"]))
-        eye_seed = int(meta["retnav"]["eye_seed"])
-        labels = _labels(p, rec)
-        keep, d, goal = _sample_plan(labels, cfg, rec)
-        if len(keep) != n_planned:
-            bad.append({"path": p, "error": f"{p}: changed between the passes"})
-            continue
-        traj = labels[0][keep]
-        states = [rec.states[i] for i in keep]
-        n = len(keep)
-        idx, ok, report = bin_labels(d, spec)
+        sources.append(source)
         reports.append(report)
-        sl = slice(row, row + n)
-        last, rgb = -1, None
-        for i, src in enumerate(keep):  # sorted by frame: each frame is decoded once
-            if src != last:
-                bgr = cv2.imdecode(np.frombuffer(rec.images[src], np.uint8), cv2.IMREAD_COLOR)
-                if bgr is None:
-                    raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
-                rgb, last = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), src
-            if fovea:
-                arr["images"][row + i] = fovea_views(rgb, goal[i:i + 1], s, cfg.fovea_factors)[0]
-            else:
-                arr["images"][row + i] = resize_frame(rgb, s)
-            if bar is not None and i % 50 == 49:
-                bar.update(50)
-        if bar is not None:
-            bar.update(n % 50)
-        arr["goal_px"][sl] = goal if fovea else scale_goal_px(goal, src_hw, s)
-        arr["d"][sl] = d
-        arr["y"][sl] = idx
-        arr["in_range"][sl] = ok
-        _, inv = np.unique(traj, return_inverse=True)
-        arr["traj_id"][sl] = traj_base + inv
-        traj_base += int(inv.max()) + 1
-        arr["eye_id"][sl] = eye_seed
-        arr["clearance"][sl] = [st["clearance_mm"] for st in states]
-        sources.append(
-            {
-                "path": os.path.abspath(p),
-                "sha256": sha256_file(p),
-                "n_frames": n,
-                "eye_kind": meta["retnav"]["eye_kind"],
-                "eye_seed": eye_seed,
-                "config_hash": meta["retnav"]["config_hash"],
-                "src_hw": list(src_hw),
-            }
-        )
-        row += n
+        row += source["n_frames"]
+        traj_base += source.pop("_n_trajectories")
     if bar is not None:
         bar.close()
+    _save_arrays(tmp, arr, row, n_total)
+    manifest = _manifest(cfg, spec, row, traj_base, sources, bad, reports)
+    with open(os.path.join(tmp, "manifest.json"), "w") as fh:
+        json.dump(manifest, fh, indent=1)
+    _install(tmp, out_dir)
+    return manifest
+
+
+def _scan(paths: list[str], cfg: PrepareConfig) -> tuple[list[tuple[str, int]], list[dict]]:
+    """Pass 1, states only: (path, number of samples) of each usable recording, and the bad
+    ones with their errors; raises :class:`DataError` if none is usable."""
+    good, bad = [], []
+    for p in paths:
+        try:
+            rec = read_recording(p, with_images=False)
+            if not rec.states:
+                raise DataError(f"{p}: the recording holds no frames")
+            good.append((p, len(_sample_plan(_labels(p, rec), cfg, rec)[0])))
+        except DataError as exc:
+            bad.append({"path": p, "error": str(exc)})
+    if not good:
+        raise DataError("no usable recording; problems:\n  " + "\n  ".join(b["error"] for b in bad))
+    return good, bad
+
+
+def _allocate(tmp: str, n: int, cfg: PrepareConfig) -> dict[str, np.ndarray]:
+    """The cache's arrays for ``n`` samples: images memory-mapped in ``tmp``, the rest in
+    memory (see the module docstring for shapes)."""
+    s = cfg.image_size
+    img_shape = (len(cfg.fovea_factors), s, s, 3) if cfg.input == "fovea" else (s, s, 3)
+    mm = np.lib.format.open_memmap
+    return {
+        "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n, *img_shape)),
+        "goal_px": np.zeros((n, 2), np.float32),
+        "d": np.zeros((n, 3), np.float32),
+        "y": np.zeros((n, 3), np.int64),
+        "in_range": np.zeros(n, bool),
+        "traj_id": np.zeros(n, np.int64),
+        "eye_id": np.zeros(n, np.int64),
+        "clearance": np.zeros(n, np.float32),
+    }
+
+
+def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray], row: int,
+                     traj_base: int, cfg: PrepareConfig, spec: BinSpec, bar: Any
+                     ) -> tuple[dict[str, Any], Any]:
+    """Pass 2 for one recording: its samples into ``arr`` from ``row`` on. Returns its
+    manifest ``sources`` entry (with ``_n_trajectories``, to be popped) and its label report.
+    """
+    meta = rec.metadata
+    src_hw = (int(meta["camera"]["height"]), int(meta["camera"]["width"]))
+    eye_seed = int(meta["retnav"]["eye_seed"])
+    labels = _labels(p, rec)
+    keep, d, goal = _sample_plan(labels, cfg, rec)
+    if len(keep) != n_planned:
+        raise DataError(f"{p}: changed between the passes")
+    fovea, s = cfg.input == "fovea", cfg.image_size
+    n = len(keep)
+    idx, ok, report = bin_labels(d, spec)
+    last, rgb = -1, None
+    for i, src in enumerate(keep):  # sorted by frame: each frame is decoded once
+        if src != last:
+            bgr = cv2.imdecode(np.frombuffer(rec.images[src], np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
+            rgb, last = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), src
+        if fovea:
+            arr["images"][row + i] = fovea_views(rgb, goal[i:i + 1], s, cfg.fovea_factors)[0]
+        else:
+            arr["images"][row + i] = resize_frame(rgb, s)
+        if bar is not None and i % 50 == 49:
+            bar.update(50)
+    if bar is not None:
+        bar.update(n % 50)
+    sl = slice(row, row + n)
+    arr["goal_px"][sl] = goal if fovea else scale_goal_px(goal, src_hw, s)
+    arr["d"][sl] = d
+    arr["y"][sl] = idx
+    arr["in_range"][sl] = ok
+    _, inv = np.unique(labels[0][keep], return_inverse=True)
+    arr["traj_id"][sl] = traj_base + inv
+    arr["eye_id"][sl] = eye_seed
+    arr["clearance"][sl] = [rec.states[i]["clearance_mm"] for i in keep]
+    source = {
+        "path": os.path.abspath(p),
+        "sha256": sha256_file(p),
+        "n_frames": n,
+        "eye_kind": meta["retnav"]["eye_kind"],
+        "eye_seed": eye_seed,
+        "config_hash": meta["retnav"]["config_hash"],
+        "src_hw": list(src_hw),
+        "_n_trajectories": int(inv.max()) + 1,
+    }
+    return source, report
+
+
+def _save_arrays(tmp: str, arr: dict[str, np.ndarray], row: int, n_total: int) -> None:
     arr["images"].flush()
     del arr["images"]
     for name, a in arr.items():
@@ -177,6 +206,10 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         imgs = np.load(os.path.join(tmp, "images.npy"), mmap_mode="r")[:row]
         np.save(os.path.join(tmp, "images_trim.npy"), imgs)
         os.replace(os.path.join(tmp, "images_trim.npy"), os.path.join(tmp, "images.npy"))
+
+
+def _manifest(cfg: PrepareConfig, spec: BinSpec, n: int, n_traj: int, sources: list[dict],
+              bad: list[dict], reports: list[Any]) -> dict[str, Any]:
     total = {
         k: sum(getattr(r, k) for r in reports) for k in ("n", "out_x", "out_y", "out_z", "out_any")
     }
@@ -184,12 +217,12 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
         "schema_version": CACHE_SCHEMA_VERSION,
         "package_version": retnav.__version__,
         "created_unix": time.time(),
-        "image_size": s,
+        "image_size": cfg.image_size,
         "input": cfg.input_spec(),
         "bins": spec.to_dict(),
         "bins_digest": spec.digest(),
-        "n_samples": row,
-        "n_trajectories": traj_base,
+        "n_samples": n,
+        "n_trajectories": n_traj,
         "n_eyes": len(sources),
         "labels": {
             "n": total["n"],
@@ -208,8 +241,11 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
             sort_keys=True,
         ).encode()
     ).hexdigest()[:16]
-    with open(os.path.join(tmp, "manifest.json"), "w") as fh:
-        json.dump(manifest, fh, indent=1)
+    return manifest
+
+
+def _install(tmp: str, out_dir: str) -> None:
+    """Move the finished ``tmp`` folder to ``out_dir``, replacing an old cache last."""
     if os.path.exists(out_dir):
         old = out_dir.rstrip("/") + ".old"
         shutil.rmtree(old, ignore_errors=True)
@@ -219,7 +255,6 @@ def prepare_cache(inputs: str | list[str], out_dir: str, cfg: PrepareConfig) -> 
     else:
         os.makedirs(os.path.dirname(os.path.abspath(out_dir)), exist_ok=True)
         os.replace(tmp, out_dir)
-    return manifest
 
 
 def _labels(p: str, rec: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

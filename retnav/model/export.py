@@ -213,56 +213,18 @@ def export_model(
         raise ConfigError("model", type(model).__name__,
                           "a RetNavModule, or a GoalNet together with model_config")
     cfg.validate()
-    spec = cfg.bin_spec()
+    cfg.bin_spec()  # raises on a bad bin spec before anything is written
     vet = _json_table("val_error_table", val_error_table)
     train_info = _json_table("training", training)
     s2 = _json_table("sigma2_table", sigma2_table)
     _check_sigma2(s2)
 
     path = Path(path)
-    sidecar_existing = path / SIDECAR_NAME
-    if path.exists():
-        if not overwrite:
-            raise DataError(f"{path}: exists; pass overwrite=True to replace it")
-        if not path.is_dir() or (any(path.iterdir()) and not sidecar_existing.exists()):
-            raise DataError(f"{path}: exists and is not a retnav artifact; refusing to replace")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-
+    tmp = _temp_dir_for(path, overwrite)
     # Export a CPU float32 copy in eval mode; the caller's model is left untouched.
     graph = NavigationGraph(_cpu_copy(net, cfg)).eval()
     try:
-        files: dict[str, dict[str, Any]] = {}
-        parity: dict[str, dict[str, float]] = {}
-        probes = [_probe_inputs(cfg, n, seed) for seed, n in ((0, 3), (1, 7))]
-        with torch.no_grad():
-            refs = [tuple(o.numpy() for o in graph(*p)) for p in probes]
-        with _quiet(), torch.no_grad():
-            scripted = torch.jit.script(graph)
-            ts_path = tmp / FILE_NAMES["torchscript"]
-            torch.jit.save(scripted, str(ts_path))
-            loaded = torch.jit.load(str(ts_path), map_location="cpu")
-            parity["torchscript"] = _worst(
-                [_max_abs(tuple(o.numpy() for o in loaded(*p)), r)
-                 for p, r in zip(probes, refs, strict=True)])
-            if "onnx" in formats:
-                buf = io.BytesIO()
-                torch.onnx.export(
-                    graph, probes[0], buf, dynamo=False, opset_version=ONNX_OPSET,
-                    input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-                    dynamic_axes={"goal_px": {0: "n_goals"},
-                                  **({"image": {0: "n_goals"}} if cfg.fusion == "fovea"
-                                     else {}),
-                                  **{k: {0: "n_goals"} for k in OUTPUT_NAMES}},
-                )
-                onnx_path = tmp / FILE_NAMES["onnx"]
-                onnx_path.write_bytes(buf.getvalue())
-                sess = _ort_session(str(onnx_path))
-                parity["onnx"] = _worst(
-                    [_max_abs(tuple(sess.run(None, {"image": p[0].numpy(),
-                                                    "goal_px": p[1].numpy()})), r)
-                     for p, r in zip(probes, refs, strict=True)])
+        parity = _write_graphs(graph, cfg, tmp, formats)
         for fmt, diffs in parity.items():
             worst = max(diffs.values())
             if not worst <= PARITY_TOL:  # also catches NaN
@@ -270,47 +232,12 @@ def export_model(
                     f"{path}: the {fmt} export differs from the PyTorch model by {worst:.3g} "
                     f"(> {PARITY_TOL}) on {max(diffs, key=diffs.get)}; not writing the artifact"
                 )
+        files: dict[str, dict[str, Any]] = {}
         for fmt in formats:
             fp = tmp / FILE_NAMES[fmt]
             files[fmt] = {"path": FILE_NAMES[fmt], "sha256": sha256_file(fp),
                           "bytes": fp.stat().st_size}
-        meta = {
-            "schema": SCHEMA,
-            "schema_version": SCHEMA_VERSION,
-            "package_version": retnav.__version__,
-            "torch_version": torch.__version__,
-            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "arch": cfg.arch,
-            "fusion": cfg.fusion,
-            "input_size": cfg.input_size,
-            "channel_order": CHANNEL_ORDER,
-            "image": ("uint8 (N, K, S, S, 3) RGB goal-centred views at the shrink factors "
-                      "fovea.factors (retnav.data.transforms.fovea_views)"
-                      if cfg.fusion == "fovea" else
-                      "uint8 (1, S, S, 3) RGB, resized with cv2.INTER_AREA "
-                      "(retnav.data.transforms.resize_frame)"),
-            "goal_px_convention": "u right, v down, integer coordinates at pixel centres; "
-                                  + ("goal_px in full-frame px" if cfg.fusion == "fovea" else
-                                     "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
-            "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
-                       "frame_hw": [int(v) for v in cfg.frame_hw]}
-                      if cfg.fusion == "fovea" else None),
-            "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean),
-                              "std": list(cfg.std)},
-            "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
-            "decode": cfg.decode,
-            "bin_spec": spec.to_dict(),
-            "bin_spec_digest": spec.digest(),
-            "model_config": cfg.to_dict(),
-            "cache_manifest_hash": cache_manifest_hash,
-            "val_error_table": vet,
-            "sigma2_table": s2,
-            "inputs": {"image": graph_input_shape(cfg), "goal_px": ["n_goals", 2]},
-            "outputs": list(OUTPUT_NAMES),
-            "files": files,
-            "parity_max_abs": parity,
-            "training": train_info,
-        }
+        meta = _sidecar(cfg, cache_manifest_hash, vet, s2, files, parity, train_info)
         text = json.dumps(meta, indent=2, allow_nan=False)
         (tmp / SIDECAR_NAME).write_text(text + "\n")
         _replace_dir(tmp, path)
@@ -318,6 +245,95 @@ def export_model(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def _temp_dir_for(path: Path, overwrite: bool) -> Path:
+    """A fresh temporary folder beside ``path``, after checking ``path`` may be replaced."""
+    if path.exists():
+        if not overwrite:
+            raise DataError(f"{path}: exists; pass overwrite=True to replace it")
+        if not path.is_dir() or (any(path.iterdir()) and not (path / SIDECAR_NAME).exists()):
+            raise DataError(f"{path}: exists and is not a retnav artifact; refusing to replace")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    return tmp
+
+
+def _write_graphs(graph: NavigationGraph, cfg: ModelConfig, tmp: Path,
+                  formats: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """Write the TorchScript (and ONNX) graph into ``tmp``, reload each and compare it with
+    the PyTorch graph on random probes; returns the worst differences per format."""
+    parity: dict[str, dict[str, float]] = {}
+    probes = [_probe_inputs(cfg, n, seed) for seed, n in ((0, 3), (1, 7))]
+    with torch.no_grad():
+        refs = [tuple(o.numpy() for o in graph(*p)) for p in probes]
+    with _quiet(), torch.no_grad():
+        scripted = torch.jit.script(graph)
+        ts_path = tmp / FILE_NAMES["torchscript"]
+        torch.jit.save(scripted, str(ts_path))
+        loaded = torch.jit.load(str(ts_path), map_location="cpu")
+        parity["torchscript"] = _worst(
+            [_max_abs(tuple(o.numpy() for o in loaded(*p)), r)
+             for p, r in zip(probes, refs, strict=True)])
+        if "onnx" in formats:
+            buf = io.BytesIO()
+            torch.onnx.export(
+                graph, probes[0], buf, dynamo=False, opset_version=ONNX_OPSET,
+                input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                dynamic_axes={"goal_px": {0: "n_goals"},
+                              **({"image": {0: "n_goals"}} if cfg.fusion == "fovea" else {}),
+                              **{k: {0: "n_goals"} for k in OUTPUT_NAMES}},
+            )
+            onnx_path = tmp / FILE_NAMES["onnx"]
+            onnx_path.write_bytes(buf.getvalue())
+            sess = _ort_session(str(onnx_path))
+            parity["onnx"] = _worst(
+                [_max_abs(tuple(sess.run(None, {"image": p[0].numpy(),
+                                                "goal_px": p[1].numpy()})), r)
+                 for p, r in zip(probes, refs, strict=True)])
+    return parity
+
+
+def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: Any,
+             files: dict[str, Any], parity: dict[str, Any], train_info: Any) -> dict[str, Any]:
+    """The artifact's JSON sidecar (see the module docstring)."""
+    fovea = cfg.fusion == "fovea"
+    spec = cfg.bin_spec()
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "package_version": retnav.__version__,
+        "torch_version": torch.__version__,
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "arch": cfg.arch,
+        "fusion": cfg.fusion,
+        "input_size": cfg.input_size,
+        "channel_order": CHANNEL_ORDER,
+        "image": ("uint8 (N, K, S, S, 3) RGB goal-centred views at the shrink factors "
+                  "fovea.factors (retnav.data.transforms.fovea_views)" if fovea else
+                  "uint8 (1, S, S, 3) RGB, resized with cv2.INTER_AREA "
+                  "(retnav.data.transforms.resize_frame)"),
+        "goal_px_convention": "u right, v down, integer coordinates at pixel centres; "
+                              + ("goal_px in full-frame px" if fovea else
+                                 "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
+        "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
+                   "frame_hw": [int(v) for v in cfg.frame_hw]} if fovea else None),
+        "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean), "std": list(cfg.std)},
+        "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
+        "decode": cfg.decode,
+        "bin_spec": spec.to_dict(),
+        "bin_spec_digest": spec.digest(),
+        "model_config": cfg.to_dict(),
+        "cache_manifest_hash": cache_manifest_hash,
+        "val_error_table": vet,
+        "sigma2_table": s2,
+        "inputs": {"image": graph_input_shape(cfg), "goal_px": ["n_goals", 2]},
+        "outputs": list(OUTPUT_NAMES),
+        "files": files,
+        "parity_max_abs": parity,
+        "training": train_info,
+    }
 
 
 def _worst(rows: list[dict[str, float]]) -> dict[str, float]:
