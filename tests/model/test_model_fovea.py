@@ -163,3 +163,10 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     summary = run_protocol(nav)
     assert summary["n_goals"] == 1
     assert (tmp_path / "nav" / "trials.csv").is_file()
+    # the run keeps its resolved config, and it loads back into the schema
+    from retnav.nav.config import NavigateApp
+    from retnav.runinfo import load_run_config
+
+    assert summary["config_file"] == "config.yaml"
+    back = load_run_config(tmp_path / "nav" / "config.yaml", NavigateApp)
+    assert back.predictor.path == str(s["artifact"]) and back.eye.kind == kind
