@@ -95,6 +95,17 @@ def vector(field: str, value: Any, n: int, unit: str = "") -> list[float]:
     return [float(v) for v in vals]
 
 
+def factors(field: str, value: Any, hi: int = 16) -> list[int]:
+    """Increasing, distinct integers in [1, hi] (the fovea's shrink factors, e.g. [1, 2, 4])."""
+    vals = list(value) if isinstance(value, list | tuple) or _is_listlike(value) else None
+    ok = bool(vals) and all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= hi
+                            for k in vals) and vals == sorted(set(vals))
+    if not ok:
+        raise ConfigError(field, value, f"increasing distinct integers in [1, {hi}], "
+                          "e.g. [1, 2, 4]")
+    return [int(k) for k in vals]
+
+
 def interval(
     field: str,
     value: Any,

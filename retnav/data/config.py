@@ -65,6 +65,14 @@ class CollectConfig:
         return self.num_eyes if self.num_eyes is not None else PAPER_EYES[kind]
 
 
+def input_spec(kind: str, size: int, factors: list[int]) -> dict[str, Any]:
+    """A cache's input as its manifest records it, and as a model expects it: ``{"kind":
+    "frame", "size": S}`` or ``{"kind": "fovea", "size": S, "factors": [...]}``."""
+    if kind == "fovea":
+        return {"kind": "fovea", "size": int(size), "factors": [int(k) for k in factors]}
+    return {"kind": "frame", "size": int(size)}
+
+
 @dataclass
 class PrepareConfig:
     """The training cache: the network's input per frame and binned labels.
@@ -101,11 +109,7 @@ class PrepareConfig:
                      unit=" mm")
         check.boolean(f"{prefix}progress", self.progress)
         check.choice(f"{prefix}input", self.input, ("frame", "fovea"))
-        f = list(self.fovea_factors)
-        if not f or not all(check.is_number(k) and isinstance(k, int) and 1 <= k <= 16
-                            for k in f) or f != sorted(set(f)):
-            raise ConfigError(f"{prefix}fovea_factors", self.fovea_factors,
-                              "increasing distinct integers in [1, 16], e.g. [1, 2, 4]")
+        check.factors(f"{prefix}fovea_factors", self.fovea_factors)
         check.number(f"{prefix}far_mm", self.far_mm, 0.0, 20.0, lo_open=True, unit=" mm")
         check.integer(f"{prefix}far_stride", self.far_stride, lo=1)
         check.integer(f"{prefix}cross_goals", self.cross_goals, 0, 16)
@@ -113,10 +117,7 @@ class PrepareConfig:
 
     def input_spec(self) -> dict[str, Any]:
         """What the cache's ``images`` hold, as recorded in its manifest."""
-        if self.input == "fovea":
-            return {"kind": "fovea", "size": self.image_size,
-                    "factors": [int(k) for k in self.fovea_factors]}
-        return {"kind": "frame", "size": self.image_size}
+        return input_spec(self.input, self.image_size, self.fovea_factors)
 
     def bin_spec(self) -> Any:
         from retnav.data.bins import BinSpec

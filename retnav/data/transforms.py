@@ -15,6 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from retnav import validate as check
 from retnav.errors import ConfigError, DataError
 
 
@@ -101,12 +102,7 @@ FOVEA_FACTORS = (1, 2, 4)
 
 
 def _check_factors(factors: tuple[int, ...] | list[int]) -> tuple[int, ...]:
-    f = tuple(factors)
-    if not f or not all(isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1
-                        for k in f) or list(f) != sorted(set(f)):
-        raise ConfigError("fovea_factors", list(f),
-                          "increasing distinct positive integers, e.g. [1, 2, 4]")
-    return tuple(int(k) for k in f)
+    return tuple(check.factors("fovea_factors", factors))
 
 
 def fovea_pyramid(frame: np.ndarray, factors: tuple[int, ...] | list[int] = FOVEA_FACTORS

@@ -119,10 +119,10 @@ class ModelConfig:
 
     def input_spec(self) -> dict[str, Any]:
         """The training cache input this model reads (see ``PrepareConfig.input_spec``)."""
-        if self.fusion == "fovea":
-            return {"kind": "fovea", "size": self.input_size,
-                    "factors": [int(k) for k in self.fovea_factors]}
-        return {"kind": "frame", "size": self.input_size}
+        from retnav.data.config import input_spec
+
+        return input_spec("fovea" if self.fusion == "fovea" else "frame", self.input_size,
+                          self.fovea_factors)
 
     def validate(self) -> ModelConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
@@ -153,11 +153,7 @@ class ModelConfig:
         check.number("model.min_lr_frac", self.min_lr_frac, 0.0, 1.0)
         check.boolean("model.channels_last", self.channels_last)
         check.positive("model.last_mm", self.last_mm, " mm")
-        f = list(self.fovea_factors)
-        if not f or not all(check.is_number(k) and isinstance(k, int) and 1 <= k <= 16
-                            for k in f) or f != sorted(set(f)):
-            raise ConfigError("model.fovea_factors", self.fovea_factors,
-                              "increasing distinct integers in [1, 16], e.g. [1, 2, 4]")
+        check.factors("model.fovea_factors", self.fovea_factors)
         hw = list(self.frame_hw)
         if len(hw) != 2 or not all(check.is_number(v) and isinstance(v, int) and v >= 16
                                    for v in hw):

@@ -140,6 +140,12 @@ def landed(xy_error_mm: float, final_clearance_mm: float, stop_height_mm: float,
     return bool(xy_error_mm <= tol_mm and 0.0 < final_clearance_mm <= stop_height_mm + tol_mm)
 
 
+def trained_eye_kinds(meta: dict[str, Any]) -> list[str]:
+    """The eye kinds of an artifact's training cache (sidecar ``training.cache_eye_kinds``);
+    empty when the sidecar does not say."""
+    return list((meta.get("training") or {}).get("cache_eye_kinds") or [])
+
+
 def check_eye_kind(meta: dict[str, Any], app: NavigateApp) -> None:
     """Refuse a network trained on other eye kinds than ``app.eye.kind``.
 
@@ -151,7 +157,7 @@ def check_eye_kind(meta: dict[str, Any], app: NavigateApp) -> None:
             unless ``predictor.allow_eye_kind_mismatch`` is true.
     """
     path = app.predictor.path
-    kinds = (meta.get("training") or {}).get("cache_eye_kinds")
+    kinds = trained_eye_kinds(meta)
     if not kinds:
         logger.warning("predictor.path=%s: the sidecar names no training eye kinds "
                        "(training.cache_eye_kinds); cannot check it against eye.kind=%s",
@@ -637,7 +643,7 @@ def run_all(overrides: list[str], rows: list[str], output_dir: str) -> list[dict
 
             network = load_predictor(app.predictor.path, backend=app.predictor.backend)
         if network is not None and not app.predictor.allow_eye_kind_mismatch:
-            kinds = (network.meta.get("training") or {}).get("cache_eye_kinds")
+            kinds = trained_eye_kinds(network.meta)
             if kinds and app.eye.kind not in kinds:
                 # A network runs the rows of the eye kinds it was trained on.
                 logger.warning("skipping %s: a %s eye, and the network was trained on %s",

@@ -22,7 +22,6 @@ from retnav.sim.render import Renderer
 from retnav.sim.robot import Robot
 from retnav.sim.sclera import Sclera, rcm_offset
 from retnav.sim.stage import Stage
-from retnav.sim.variation import resolve_eye
 
 
 @dataclass
@@ -83,11 +82,11 @@ class World:
 
     def __init__(self, cfg: WorldConfig) -> None:
         cfg.validate()
+        self.eye = Eye(cfg.eye)
         # The eye as drawn for its seed (light pose, appearance, magnification): the camera
         # and every reader of ``world.cfg`` see the same concrete values.
-        cfg = dataclasses.replace(cfg, eye=resolve_eye(cfg.eye))
+        cfg = dataclasses.replace(cfg, eye=self.eye.cfg)
         self.cfg = cfg
-        self.eye = Eye(cfg.eye)
         self.camera = Camera(cfg.camera, cfg.eye.optics)
         self.renderer = Renderer(
             self.eye, self.camera, cfg.robot.needle_radius_mm, cfg.robot.bevel_length_mm
