@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
@@ -77,6 +78,7 @@ class CacheDataset(Dataset):
         self._y = np.ascontiguousarray(a["y"])
         self._traj = np.ascontiguousarray(a["traj_id"])
         self._images = a["images"]
+        self._noise: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -102,23 +104,43 @@ class CacheDataset(Dataset):
 
     def _augment(self, images: np.ndarray) -> np.ndarray:
         """(n, ..., 3) uint8 -> the same, jittered per sample (see :class:`Augment`)."""
-        aug, n = self.augment, len(images)
-        shape = (n,) + (1,) * (images.ndim - 1)
-        axes = tuple(range(1, images.ndim))
-        x = images.astype(np.float32)
-        if aug.gamma > 0:
-            g = np.exp(self.rng.uniform(-1.0, 1.0, shape) * np.log1p(aug.gamma))
-            x = 255.0 * (x / 255.0) ** g
-        if aug.color > 0:
-            cshape = (n,) + (1,) * (images.ndim - 2) + (3,)
-            x *= 1.0 + self.rng.uniform(-aug.color, aug.color, cshape)
-        gain = 1.0 + self.rng.uniform(-aug.contrast, aug.contrast, shape)
-        bias = 255.0 * self.rng.uniform(-aug.brightness, aug.brightness, shape)
-        mean = x.mean(axis=axes, keepdims=True)
-        x = (x - mean) * gain + mean + bias
+        aug, n, rng = self.augment, len(images), self.rng
+        g = np.exp(rng.uniform(-1.0, 1.0, n) * np.log1p(aug.gamma))
+        col = 1.0 + rng.uniform(-aug.color, aug.color, (n, 3))
+        gain = 1.0 + rng.uniform(-aug.contrast, aug.contrast, n)
+        bias = 255.0 * rng.uniform(-aug.brightness, aug.brightness, n)
+        levels = np.arange(256) / 255.0
+        out = np.empty_like(images)
+        # Every step but the noise is a point map per sample and channel, so two 256-entry
+        # tables do it (cv2.LUT); float powers over every pixel cost 5x more.
+        for k in range(n):
+            img = np.ascontiguousarray(images[k]).reshape(-1, images.shape[-2], 3)
+            lut1 = 255.0 * levels[:, None] ** g[k] * col[k]  # gamma, then white balance
+            y = cv2.LUT(img, _lut_u8(lut1))
+            m = float(np.mean(cv2.mean(y)[:3]))
+            out[k] = cv2.LUT(y, _lut_u8((np.arange(256.0)[:, None] - m) * gain[k] + m + bias[k])
+                             ).reshape(images.shape[1:])
         if aug.noise_std > 0:
-            x += self.rng.normal(0.0, aug.noise_std, x.shape)
-        return np.clip(x, 0, 255).astype(np.uint8)
+            out = self._add_noise(out)
+        return out
+
+    def _add_noise(self, images: np.ndarray) -> np.ndarray:
+        """Gaussian pixel noise of std ``augment.noise_std``: a window at a random offset into
+        a bank drawn once (drawing 5M normals per batch would cost as much as the rest)."""
+        size = images.size
+        if self._noise is None or len(self._noise) < 2 * size:
+            self._noise = (self.augment.noise_std
+                           * self.rng.standard_normal(4 * size, dtype=np.float32))
+        o = int(self.rng.integers(0, len(self._noise) - size))
+        x = images.astype(np.float32).reshape(-1) + self._noise[o:o + size]
+        np.clip(x, 0, 255, out=x)
+        return x.astype(np.uint8).reshape(images.shape)
+
+
+def _lut_u8(values: np.ndarray) -> np.ndarray:
+    """(256,) or (256, 3) float grey levels -> a cv2.LUT table (1, 256, 3) uint8, clipped."""
+    v = np.broadcast_to(np.asarray(values, np.float64).reshape(256, -1), (256, 3))
+    return np.clip(np.rint(v), 0, 255).astype(np.uint8).reshape(1, 256, 3)
 
 
 class BatchSampler(Sampler[list[int]]):
