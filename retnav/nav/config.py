@@ -251,6 +251,28 @@ DERIVED_CONTROLLER_FIELDS = (
 
 
 @dataclass
+class SensorsConfig:
+    """What the loop reads through the sensor boundary (:mod:`retnav.nav.sensors`).
+
+    Attributes:
+        rcm_error_mm: size (mm) of the RCM registration error, in a random horizontal
+            direction per trial (the paper registers the incision by placing the tool tip
+            there; 0 = exact).
+        velocity_blend: weight in [0, 1) of the held command's prediction against the
+            encoder differences in the velocity estimate (:class:`VelocityEstimator`): the
+            MPC's RCM constraint is sensitive to the angular velocity, and plain differences
+            of the encoders' 0.2 mrad noise give 4 mrad/s.
+    """
+
+    rcm_error_mm: float = 0.0
+    velocity_blend: float = 0.9
+
+    def validate(self, prefix: str = "sensors.") -> None:
+        number(f"{prefix}rcm_error_mm", self.rcm_error_mm, 0.0, 2.0)
+        number(f"{prefix}velocity_blend", self.velocity_blend, 0.0, 1.0, hi_open=True)
+
+
+@dataclass
 class NavigateApp(WorldApp):
     """``retnav-navigate``: run a protocol closed-loop in the simulated world.
 
@@ -265,6 +287,7 @@ class NavigateApp(WorldApp):
     geometry: GeometryStep = field(default_factory=GeometryStep)
     controller: MPCConfig = field(default_factory=navigation_controller)
     tracking: FlowConfig = field(default_factory=FlowConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
     output_dir: str = "data/navigate"
     noise: bool = True
     progress: bool = True
@@ -277,6 +300,7 @@ class NavigateApp(WorldApp):
         self.geometry.validate()
         self._check_controller()
         self.tracking.validate()
+        self.sensors.validate()
         if not self.output_dir:
             raise ConfigError("output_dir", self.output_dir, "a folder path")
         for name in ("noise", "progress", "report"):

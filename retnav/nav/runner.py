@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 
 from retnav.atomic import atomic_target, atomic_write_text
-from retnav.dynamics import TipState
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
+from retnav.nav.loop import LoopState, control_loop, plane_px_to_mm
+from retnav.nav.sensors import Sensors
 from retnav.runinfo import write_run_files
 from retnav.sim.stage import Stage
 from retnav.sim.world import World
@@ -108,21 +109,6 @@ def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np
     vs = np.linspace(-h / 2, h / 2, rows) if rows > 1 else np.zeros(1)
     g = np.array([(u, v) for v in vs for u in us])[:n]
     return g + np.asarray(center_px, float)
-
-
-@dataclass
-class _Loop:
-    """What one trial's control loop works with, and the series it collects."""
-
-    predictor: Any
-    ctrl: Any
-    tracker: Any
-    recorder: Any
-    p_s0: np.ndarray          # incision point registered at the start (3,) mm, robot frame
-    goal_eye: np.ndarray      # the goal's retinal point (3,) mm, eye frame
-    forces: list[float] = field(default_factory=list)     # mN per period
-    solve_ms: list[float] = field(default_factory=list)   # ms per solve
-    walls: list[float] = field(default_factory=list)      # ms per period
 
 
 def landed(xy_error_mm: float, final_clearance_mm: float, stop_height_mm: float,
@@ -261,32 +247,13 @@ class Navigator:
         g = self.app.geometry
         est = estimate_from_predictor(
             predictor, frame, tip_p, goal_px,
-            prior_center=np.asarray(g.prior_center_eye_mm, float) + self.world.offset,
+            # the eye frame as registered at set-up: the loop does not know the drift since
+            prior_center=np.asarray(g.prior_center_eye_mm, float),
             prior_radius=g.prior_radius_mm, sigma2_table=self.sigma2, n=g.n_samples,
             pattern=g.pattern, radius_px=g.radius_px, n_boot=g.n_boot, lam=g.lam,
             rng=np.random.default_rng(trial),
         )
         return est.chance_constraint(g.alpha)
-
-    def _tracker_mask(self, tip_p: np.ndarray) -> np.ndarray:
-        """Mask (H, W) uint8 without the needle and its shadow (they move; the eye does not)."""
-        import cv2
-
-        w = self.world
-        cam = w.camera
-        mask = np.full((cam.height, cam.width), 255, np.uint8)
-        axis = w.state.axis
-        pts = np.stack([tip_p - axis * s for s in (0.0, 2.0, 4.0, 8.0)])
-        uv = w.project(pts).astype(np.int32)
-        cv2.polylines(mask, [uv.reshape(-1, 1, 2)], False, 0, thickness=26)
-        shadow, ok = w.shadow_tip()
-        if ok:
-            s_uv = w.project(shadow[None])[0]
-            d = s_uv - uv[0]
-            cv2.line(mask, tuple(int(v) for v in s_uv),
-                     tuple(int(v) for v in (s_uv + 6.0 * d)), 0, thickness=30)
-            cv2.circle(mask, tuple(int(v) for v in s_uv), 20, 0, -1)
-        return mask
 
     def run_trial(self, trial: int, goal_px: np.ndarray, recorder: Any = None
                   ) -> tuple[TrialResult, TrialTrace]:
@@ -332,78 +299,58 @@ class Navigator:
 
     def _run(self, trial: int, goal_px: np.ndarray, res: TrialResult, trace: TrialTrace,
              recorder: Any) -> None:
-        """One trial: start, geometry step, the control loop, then the truth into ``res``."""
+        """One trial: the setup (truth side), then the geometry step and the control loop
+        through the sensor boundary, then the truth into ``res``."""
         from retnav.tracking.flow import GoalTracker
 
         app, pr, w = self.app, self.app.protocol, self.world
         goal_eye = self._start(trial, goal_px, trace)
-        predictor = self.predictor_for_trial(trial)
-        frame = w.render(noise=app.noise)
-        enc_p, enc_R = w.robot.encoders()
-        t0 = time.perf_counter()
-        chance = self._geometry(predictor, frame, enc_p, goal_px, trial) if self._uses_chance() \
-            else None
-        res.geometry_s = time.perf_counter() - t0
-        d, _ = predictor.predict(frame, goal_px[None])
-        ctrl = self.controller()
-        p_s0 = w.incision.copy()  # registered at the start, as the paper's RCM point
-        ctrl.reset(TipState(enc_p, enc_R, np.zeros(3), np.zeros(3)), enc_p + d[0], p_s0, chance)
-        tracker = None
-        if pr.track_drift:
-            tracker = GoalTracker(app.tracking, px_to_mm=self._px_to_mm)
-            tracker.reset(frame, goal_px)
-        loop = _Loop(predictor, ctrl, tracker, recorder, p_s0, goal_eye)
-        cmd = self._loop(loop, frame, goal_px.copy(), trace)
-        self._measure(res, trace, loop, cmd, goal_eye, ctrl.elapsed_s)
+        forces: list[float] = []
 
-    def _loop(self, loop: _Loop, frame: np.ndarray, g_now: np.ndarray,
-              trace: TrialTrace) -> Any:
-        """The control periods until the controller is done or the time is up; returns the
-        last command (None if no period ran). Fills ``loop``'s and ``trace``'s series."""
-        app, pr, w = self.app, self.app.protocol, self.world
-        max_period = int(math.ceil(pr.max_duration_s / self.period_s)) + 2
-        # The oracle does not look at the image: render only when something does.
-        need_frame = self.network is not None or loop.tracker is not None \
-            or loop.recorder is not None
-        cmd = None
-        for k in range(max_period):
-            tw = time.perf_counter()
-            if k > 0 and need_frame:
-                frame = w.render(noise=app.noise)
-            enc_p, enc_R = w.robot.encoders()
-            p_s = loop.p_s0
-            if loop.tracker is not None:
-                loop.tracker.update(frame, self._tracker_mask(enc_p))
-                g_now = loop.tracker.goal_px
-                disp = loop.tracker.displacement_mm()
-                p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
-            if not (0 <= g_now[0] < w.camera.width and 0 <= g_now[1] < w.camera.height):
-                raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
-            d = loop.predictor.predict(frame, g_now[None])[0][0]
-            xy_px = float(np.hypot(*(w.project(enc_p[None])[0] - g_now)))
-            st = TipState(enc_p, enc_R, w.state.v, w.state.w)
-            cmd = loop.ctrl.step(st, enc_p + d, float(np.linalg.norm(d)), xy_px, p_s)
-            if cmd.solve_ms:
-                loop.solve_ms.append(cmd.solve_ms)
-            if loop.recorder is not None and k % pr.record_every == 0:
-                loop.recorder.frame(w, frame, k, g_now, enc_p + d, cmd, loop.goal_eye + w.offset)
-            if cmd.done:
-                loop.walls.append((time.perf_counter() - tw) * 1e3)
-                break
-            info = w.step(cmd.u)
-            loop.forces.append(info.force_max_mN)
+        def score(info: Any) -> None:  # the truth, for the scorer only
+            forces.append(info.force_max_mN)
             trace.t.append(info.t)
             trace.tip_p.append(w.state.p.copy())
             trace.force_mN.append(info.force_max_mN)
             trace.clearance_mm.append(info.clearance_mm)
-            loop.walls.append((time.perf_counter() - tw) * 1e3)
-        return cmd
 
-    def _measure(self, res: TrialResult, trace: TrialTrace, loop: _Loop, cmd: Any,
-                 goal_eye: np.ndarray, elapsed_s: float) -> None:
+        sensors = Sensors(w, noise=app.noise, on_step=score,
+                          rcm_error_mm=app.sensors.rcm_error_mm,
+                          rng=np.random.default_rng(10_000 + trial),
+                          velocity_blend=app.sensors.velocity_blend)
+        sensors.start()
+        predictor = self.predictor_for_trial(trial)
+        frame = sensors.frame()
+        st = sensors.tip_state()
+        t0 = time.perf_counter()
+        chance = self._geometry(predictor, frame, st.p, goal_px, trial) if self._uses_chance() \
+            else None
+        res.geometry_s = time.perf_counter() - t0
+        d, _ = predictor.predict(frame, goal_px[None])
+        ctrl = self.controller()
+        p_s0 = sensors.register_rcm()  # the paper's RCM point, registered at the start
+        ctrl.reset(st, st.p + d[0], p_s0, chance)
+        tracker = None
+        if pr.track_drift:
+            goal_z = float(st.p[2] + d[0][2])
+            tracker = GoalTracker(app.tracking, px_to_mm=plane_px_to_mm(sensors.camera, goal_z))
+            tracker.reset(frame, goal_px)
+        record = None
+        if recorder is not None:
+            def record(frame: np.ndarray, k: int, g_now: np.ndarray, belief: np.ndarray,
+                       cmd: Any) -> None:
+                recorder.frame(w, frame, k, g_now, belief, cmd, goal_eye + w.offset)
+        loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every)
+        # The oracle does not look at the image: render only when something does.
+        need_frame = self.network is not None or tracker is not None or recorder is not None
+        cmd = control_loop(sensors, loop, frame, goal_px.copy(), pr.max_duration_s, need_frame)
+        self._measure(res, trace, loop, forces, cmd, goal_eye, ctrl.elapsed_s)
+
+    def _measure(self, res: TrialResult, trace: TrialTrace, loop: LoopState,
+                 forces: list[float], cmd: Any, goal_eye: np.ndarray, elapsed_s: float) -> None:
         """Fill ``res`` from the world's truth at the stop (errors mm, forces mN, time s)."""
         w = self.world
-        res.n_periods = len(loop.forces)
+        res.n_periods = len(forces)
         status = cmd.status if cmd is not None and cmd.done else "timeout"
         res.status, res.reason = status, (cmd.reason if cmd is not None else "")
         res.reached = status == "reached"
@@ -420,7 +367,7 @@ class Navigator:
         res.landed = landed(res.xy_error_mm, res.final_clearance_mm,
                             self.app.protocol.stop_height_mm)
         res.time_s = float(elapsed_s)
-        res.mean_scleral_force_mN = float(np.mean(loop.forces)) if loop.forces else 0.0
+        res.mean_scleral_force_mN = float(np.mean(forces)) if forces else 0.0
         res.max_scleral_force_mN = float(w.log.max_force_mN)
         offs = w.stage.offsets(np.asarray(trace.t)) if trace.t else np.zeros((1, 3))
         res.max_drift_mm = float(np.max(np.abs(offs[:, :2])))
@@ -428,14 +375,6 @@ class Navigator:
             res.mean_solve_ms = float(np.mean(loop.solve_ms))
             res.max_solve_ms = float(np.max(loop.solve_ms))
         res.median_period_wall_ms = float(np.median(loop.walls)) if loop.walls else math.nan
-
-    def _px_to_mm(self, uv: np.ndarray) -> np.ndarray:
-        """Pixels (N, 2) -> robot-frame (x, y) mm on the retina at the trial start."""
-        pts, ok = self.world.retina_at_pixels(uv)
-        if not ok.all():  # off the retina: the working plane through the goal
-            mpp = float(self.world.camera.mm_per_px_at(0.0))
-            return (uv - uv[:1]) * mpp * np.array([1.0, -1.0]) + pts[:1, :2]
-        return pts[:, :2]
 
 
 class TrialRecorder:

@@ -1,0 +1,125 @@
+"""The closed control loop of one trial, on the robot's side of the sensor boundary.
+
+Everything here reads the world only through :class:`retnav.nav.sensors.Sensors`: camera
+frames, encoders (and the velocities estimated from them), the force reading and the
+calibrated camera model. The truth that scores the trial is gathered by the runner through
+the sensors' ``on_step`` callback; ``tests/nav/test_sensor_boundary.py`` fails if this module
+reaches for the world.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from retnav.errors import GeometryError
+from retnav.nav.sensors import Sensors
+
+#: The light pipe's horizontal distance over its height, at most, over the documented
+#: per-eye range (docs/perception.md: 4.5/9 to 7/6), with a margin: how far (per mm of
+#: height) from the tip the tip's shadow can fall, whatever the light's azimuth.
+SHADOW_REACH_PER_MM = 1.5
+
+
+@dataclass
+class LoopState:
+    """What one trial's control loop works with, and the series it collects."""
+
+    predictor: Any
+    ctrl: Any
+    tracker: Any
+    p_s0: np.ndarray          # the registered RCM point (3,) mm, robot frame
+    record: Callable[..., None] | None = None  # the runner's recorder hook, or None
+    record_every: int = 1
+    solve_ms: list[float] = field(default_factory=list)   # ms per solve
+    walls: list[float] = field(default_factory=list)      # ms per period
+    belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
+
+
+def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
+    """Mask (H, W) uint8, 0 where the needle and its shadow may be (they move; the eye does
+    not), from kinematics alone.
+
+    The shaft is drawn from the encoder pose (tip p (3,) mm, R (3, 3), robot frame; the axis is
+    ``R[:, 2]``). The shadow's pose depends on the light pipe's, which the loop does not
+    know, so the disk around the tip where the tip's shadow can fall, of radius
+    ``SHADOW_REACH_PER_MM`` x the estimated height above the retina (mm), is masked whole.
+    The shaft's own shadow beyond it is left to the tracker's robust median.
+    """
+    import cv2
+
+    mask = np.full((camera.height, camera.width), 255, np.uint8)
+    axis = np.asarray(R, float)[:, 2]
+    pts = np.stack([tip_p - axis * s for s in (0.0, 2.0, 4.0, 8.0)])
+    uv = camera.project(pts).astype(np.int32)
+    cv2.polylines(mask, [uv.reshape(-1, 1, 2)], False, 0, thickness=26)
+    h = max(float(height_mm), 0.0)
+    below = np.array([tip_p[0], tip_p[1], tip_p[2] - h])
+    c = camera.project(below[None])[0]
+    r_px = 20.0 + SHADOW_REACH_PER_MM * h / float(camera.mm_per_px_at(below[2]))
+    cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(math.ceil(r_px)), 0, -1)
+    return mask
+
+
+def plane_px_to_mm(camera: Any, z_mm: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Pixels (N, 2) -> robot-frame (x, y) (N, 2) mm on the horizontal plane z = ``z_mm``
+    (the estimated goal's height): the calibrated camera's rays, no retina needed."""
+
+    def to_mm(uv: np.ndarray) -> np.ndarray:
+        rays = camera.pixel_rays(np.asarray(uv, float))
+        s = (z_mm - camera.center[2]) / rays[:, 2]
+        return camera.center[None, :2] + s[:, None] * rays[:, :2]
+
+    return to_mm
+
+
+def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
+                 max_duration_s: float, need_frame: bool) -> Any:
+    """The control periods until the controller is done or the time is up.
+
+    Args:
+        sensors: the only handle on the world.
+        loop: the trial's predictor, controller, tracker and registered RCM point.
+        frame: the first frame (H, W, 3) uint8; g_now: the goal pixel (2,) at the click.
+        max_duration_s: the protocol's time limit (s).
+        need_frame: render each period (the network, the tracker or a recorder looks).
+    Returns:
+        The last command (None if no period ran).
+    """
+    cam = sensors.camera
+    max_period = int(math.ceil(max_duration_s / sensors.period_s)) + 2
+    cmd = None
+    height = 0.0
+    for k in range(max_period):
+        tw = time.perf_counter()
+        if k > 0 and need_frame:
+            frame = sensors.frame()
+        st = sensors.tip_state()
+        p_s = loop.p_s0
+        if loop.tracker is not None:
+            loop.tracker.update(frame, tracker_mask(cam, st.p, st.R, height))
+            g_now = loop.tracker.goal_px
+            disp = loop.tracker.displacement_mm()
+            p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
+        if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
+            raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
+        d = loop.predictor.predict(frame, g_now[None])[0][0]
+        height = max(-float(d[2]), 0.0)
+        loop.belief_goal = st.p + d
+        xy_px = float(np.hypot(*(cam.project(st.p[None])[0] - g_now)))
+        cmd = loop.ctrl.step(st, st.p + d, float(np.linalg.norm(d)), xy_px, p_s)
+        if cmd.solve_ms:
+            loop.solve_ms.append(cmd.solve_ms)
+        if loop.record is not None and k % loop.record_every == 0:
+            loop.record(frame, k, g_now, st.p + d, cmd)
+        if cmd.done:
+            loop.walls.append((time.perf_counter() - tw) * 1e3)
+            break
+        sensors.command(cmd.u)
+        loop.walls.append((time.perf_counter() - tw) * 1e3)
+    return cmd

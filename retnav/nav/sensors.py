@@ -1,0 +1,185 @@
+"""The sensor boundary: what the navigation loop may read and command.
+
+A real robot sees its world through a microscope camera, its joint encoders and a force
+sensor, and acts on it through a motion command. :class:`Sensors` is that interface over the
+simulated :class:`~retnav.sim.world.World`; the control loop (:mod:`retnav.nav.loop`) holds
+only a ``Sensors`` and never the world. Besides the readings it exposes what a real system
+knows by calibration: the camera model (intrinsics and the camera-to-robot transform) and the
+robot's control period. The world's truth (the true tip state, the retina, the stage offset,
+the shadow, contacts and true forces) reaches only the scorer, through ``on_step``, and the
+oracle predictor, which is by definition a reader of the truth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from retnav.dynamics import TipState, so3_log
+
+if TYPE_CHECKING:
+    from retnav.sim.camera import Camera
+    from retnav.sim.world import StepInfo, World
+
+
+class VelocityEstimator:
+    """Tip velocities from successive encoder readings and the held command.
+
+    Under an acceleration ``a`` held over the period ``T``, the encoder difference gives the
+    *mean* velocity over the period, ``(p_k - p_{k-1}) / T = v_{k-1} + a T / 2``, so the
+    velocity at the period's end is that plus ``a T / 2`` (likewise for the rotation vector of
+    ``R_k R_{k-1}^T``). The model's own prediction ``v_{k-1} + a T`` is blended in with
+    weight ``blend``, which filters the encoder noise (differenced, it is amplified by 1/T);
+    both are exact on noiseless, unsaturated motion (the rotation to second order in the
+    period, as its sub-steps do not commute; tested), and the differences pull the
+    estimate back when the robot saturates a command.
+
+    The command is first limited as the robot limits it (:meth:`Robot.limit_control`, with
+    the known kinematic limits), so that the prediction stays right when a command saturates.
+
+    Args:
+        period_s: the control period T (s).
+        blend: weight in [0, 1) of the model prediction.
+        limits: the robot's limits (``RobotConfig``: a_max, alpha_max, v_max, w_max), or None
+            for none.
+    """
+
+    def __init__(self, period_s: float, blend: float = 0.9, limits: Any = None) -> None:
+        self.period = float(period_s)
+        self.blend = float(blend)
+        self.limits = limits
+        self.p: np.ndarray | None = None
+        self.R: np.ndarray | None = None
+        self.v = np.zeros(3)
+        self.w = np.zeros(3)
+
+    def reset(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Start at rest at encoder pose p (3,) mm, R (3, 3), robot frame."""
+        self.p, self.R = np.asarray(p, float).copy(), np.asarray(R, float).copy()
+        self.v, self.w = np.zeros(3), np.zeros(3)
+
+    def update(self, p: np.ndarray, R: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The new encoder pose after a period under held accelerations u (6,) (mm/s², rad/s²)
+        -> (v (3,) mm/s, w (3,) rad/s), robot frame, at the period's end."""
+        p, R, u = np.asarray(p, float), np.asarray(R, float), np.asarray(u, float)
+        if self.p is None or self.R is None:
+            self.reset(p, R)
+            return self.v, self.w
+        T = self.period
+        u = self._applied(u)
+        v_fd = (p - self.p) / T + 0.5 * T * u[:3]
+        w_fd = so3_log(R @ self.R.T) / T + 0.5 * T * u[3:]
+        b = self.blend
+        self.v = b * (self.v + T * u[:3]) + (1.0 - b) * v_fd
+        self.w = b * (self.w + T * u[3:]) + (1.0 - b) * w_fd
+        self.p, self.R = p.copy(), R.copy()
+        return self.v, self.w
+
+    def _applied(self, u: np.ndarray) -> np.ndarray:
+        """u (6,) as the robot applies it from the estimated velocities (same rule as
+        :meth:`retnav.sim.robot.Robot.limit_control`)."""
+        c, T = self.limits, self.period
+        if c is None:
+            return u
+        a_v = _clip_norm(u[:3], c.a_max_mm_s2)
+        a_w = _clip_norm(u[3:], c.alpha_max_rad_s2)
+        v_end = _clip_norm(self.v + T * a_v, c.v_max_mm_s)
+        w_end = _clip_norm(self.w + T * a_w, c.w_max_rad_s)
+        return np.concatenate([(v_end - self.v) / T, (w_end - self.w) / T])
+
+
+def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(x))
+    return x if n <= limit else x * (limit / n)
+
+
+class Sensors:
+    """The navigation loop's only handle on the world.
+
+    Args:
+        world: the simulated world (kept private).
+        noise: render camera noise.
+        on_step: the scorer's callback, given each period's :class:`StepInfo` (the truth).
+        rcm_error_mm: size (mm) of the error of the RCM registration, drawn once per
+            :meth:`register_rcm` in a uniformly random direction in the horizontal plane.
+        rng: for the registration error.
+        velocity_blend: see :class:`VelocityEstimator`.
+    """
+
+    def __init__(self, world: World, noise: bool = True,
+                 on_step: Callable[[StepInfo], None] | None = None,
+                 rcm_error_mm: float = 0.0, rng: np.random.Generator | None = None,
+                 velocity_blend: float = 0.9) -> None:
+        self._world = world
+        self._noise = bool(noise)
+        self._on_step = on_step
+        self._rcm_error = float(rcm_error_mm)
+        self._rng = rng or np.random.default_rng(0)
+        self._vel = VelocityEstimator(world.robot.period, velocity_blend, world.robot.cfg)
+        self._reading: tuple[np.ndarray, np.ndarray] | None = None
+        self._force_xy = np.zeros(2)
+
+    # --- what a real system knows by calibration ------------------------------------------
+    @property
+    def camera(self) -> Camera:
+        """The calibrated camera model (projection robot frame -> pixels and back)."""
+        return self._world.camera
+
+    @property
+    def period_s(self) -> float:
+        """The control period (s), ``1 / robot.control_rate_hz``."""
+        return float(self._world.robot.period)
+
+    @property
+    def robot_cfg(self) -> Any:
+        """The robot's kinematic limits (``RobotConfig``)."""
+        return self._world.robot.cfg
+
+    # --- readings ---------------------------------------------------------------------------
+    def frame(self) -> np.ndarray:
+        """The current microscope frame (H, W, 3) RGB uint8."""
+        return self._world.render(noise=self._noise)
+
+    def encoders(self) -> tuple[np.ndarray, np.ndarray]:
+        """This period's encoder pose: p (3,) mm, R (3, 3), robot frame (read once per
+        period; a second call returns the same reading)."""
+        if self._reading is None:
+            self._reading = self._world.robot.encoders()
+        return self._reading
+
+    def tip_state(self) -> TipState:
+        """This period's tip state from the encoders, with estimated velocities."""
+        p, R = self.encoders()
+        return TipState(p, R, self._vel.v.copy(), self._vel.w.copy())
+
+    def force_xy(self) -> np.ndarray:
+        """The FBG-like scleral force reading (2,) mN, tool frame, after the last period."""
+        return self._force_xy.copy()
+
+    def register_rcm(self) -> np.ndarray:
+        """The RCM point (3,) mm, robot frame, as registered by placing the tool tip at the
+        incision and reading the encoders: the incision plus encoder noise plus a
+        registration error of ``rcm_error_mm`` in a random horizontal direction."""
+        a = self._rng.uniform(0.0, 2.0 * np.pi)
+        err = self._rcm_error * np.array([np.cos(a), np.sin(a), 0.0])
+        noise = self._rng.normal(0.0, self._world.robot.cfg.encoder_noise_mm, 3)
+        return self._world.incision + err + noise
+
+    # --- the one command ----------------------------------------------------------------------
+    def start(self) -> None:
+        """At the trial's start (the robot at rest): take the first encoder reading."""
+        self._reading = None
+        p, R = self.encoders()
+        self._vel.reset(p, R)
+        self._force_xy = np.zeros(2)
+
+    def command(self, u: np.ndarray) -> None:
+        """Hold accelerations u (6,) (mm/s², rad/s², robot frame) for one control period."""
+        info = self._world.step(u)
+        self._reading = (info.encoder_p, info.encoder_R)
+        self._vel.update(info.encoder_p, info.encoder_R, u)
+        self._force_xy = np.asarray(info.force_xy, float).copy()
+        if self._on_step is not None:
+            self._on_step(info)
