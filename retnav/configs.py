@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from retnav import runinfo
 from retnav.data.config import CollectApp, DataConfig, PrepareApp
-from retnav.errors import RetnavError
+from retnav.errors import ConfigError, RetnavError
 from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
 from retnav.model.config import register_configs as register_model
@@ -70,8 +70,29 @@ def register() -> ConfigStore:
     return cs
 
 
+def _refuse_unknown_keys(node: Any, prefix: str = "") -> None:
+    """A ``+key=value`` override force-adds a key that the schema does not have, and
+    ``OmegaConf.to_object`` would drop it without a word: refuse it, naming the key."""
+    import dataclasses
+
+    if not isinstance(node, DictConfig):
+        return
+    typ = OmegaConf.get_type(node)
+    if typ is not None and dataclasses.is_dataclass(typ):
+        known = {f.name for f in dataclasses.fields(typ)}
+        for key in node.keys():
+            if key not in known:
+                raise ConfigError(f"{prefix}{key}", node[key] if not OmegaConf.is_missing(
+                    node, key) else None, f"a setting {prefix.rstrip('.') or 'the config'} has "
+                    f"({', '.join(sorted(known))})")
+    for key in node.keys():
+        if not OmegaConf.is_missing(node, key):
+            _refuse_unknown_keys(node._get_node(key), f"{prefix}{key}.")
+
+
 def to_object(cfg: DictConfig) -> Any:
-    """The validated dataclass instance behind a composed config."""
+    """The validated dataclass instance behind a composed config (unknown keys refused)."""
+    _refuse_unknown_keys(cfg)
     obj = OmegaConf.to_object(cfg)
     if hasattr(obj, "validate"):
         obj.validate()

@@ -251,6 +251,41 @@ DERIVED_CONTROLLER_FIELDS = (
 
 
 @dataclass
+class SupervisorConfig:
+    """The supervisor's levels (``safety.*``); the force limit is ``sclera.safe_limit_mN``.
+
+    Attributes:
+        force_warn_frac: warn when the scleral force reading passes this fraction of the limit.
+        min_clearance_mm: the least estimated clearance (mm) a command may lead to while it
+            moves the tip down.
+        max_image_age_s, max_prediction_age_s: the oldest image and prediction (s) a command
+            may rest on.
+        max_eye_speed_mm_s: how fast the eye may move (mm/s): head drift and saccade-like
+            jumps of the stage are slower than this between two frames.
+        jump_margin_mm: the network's frame-to-frame spread allowed on top of it (mm).
+        retract_speed_mm_s: the speed of a retraction along the shaft (mm/s).
+        max_violations: consecutive held periods before a safe stop ends the trial.
+    """
+
+    force_warn_frac: float = 0.7
+    min_clearance_mm: float = 0.02
+    max_image_age_s: float = 0.2
+    max_prediction_age_s: float = 0.2
+    max_eye_speed_mm_s: float = 5.0
+    jump_margin_mm: float = 0.6
+    retract_speed_mm_s: float = 0.5
+    max_violations: int = 15
+
+    def validate(self, prefix: str = "safety.") -> None:
+        number(f"{prefix}force_warn_frac", self.force_warn_frac, 0.0, 1.0, lo_open=True)
+        number(f"{prefix}min_clearance_mm", self.min_clearance_mm, 0.0, 1.0)
+        for name in ("max_image_age_s", "max_prediction_age_s", "max_eye_speed_mm_s",
+                     "jump_margin_mm", "retract_speed_mm_s"):
+            number(f"{prefix}{name}", getattr(self, name), 0.0, lo_open=True)
+        integer(f"{prefix}max_violations", self.max_violations, lo=1)
+
+
+@dataclass
 class SensorsConfig:
     """What the loop reads through the sensor boundary (:mod:`retnav.nav.sensors`).
 
@@ -288,6 +323,7 @@ class NavigateApp(WorldApp):
     controller: MPCConfig = field(default_factory=navigation_controller)
     tracking: FlowConfig = field(default_factory=FlowConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    safety: SupervisorConfig = field(default_factory=SupervisorConfig)
     output_dir: str = "data/navigate"
     noise: bool = True
     progress: bool = True
@@ -301,6 +337,7 @@ class NavigateApp(WorldApp):
         self._check_controller()
         self.tracking.validate()
         self.sensors.validate()
+        self.safety.validate()
         if not self.output_dir:
             raise ConfigError("output_dir", self.output_dir, "a folder path")
         for name in ("noise", "progress", "report"):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -36,6 +36,7 @@ class LoopState:
     p_s0: np.ndarray          # the registered RCM point (3,) mm, robot frame
     record: Callable[..., None] | None = None  # the runner's recorder hook, or None
     record_every: int = 1
+    supervisor: Any = None                     # retnav.nav.safety.Supervisor, or None
     solve_ms: list[float] = field(default_factory=list)   # ms per solve
     walls: list[float] = field(default_factory=list)      # ms per period
     belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
@@ -95,12 +96,17 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
     max_period = int(math.ceil(max_duration_s / sensors.period_s)) + 2
     cmd = None
     height = 0.0
+    sup = loop.supervisor
+    t_pred = sensors.time_s
     for k in range(max_period):
         tw = time.perf_counter()
         if k > 0 and need_frame:
             frame = sensors.frame()
+        # the image's own time stamp; the oracle rests on no image, which is never stale
+        t_frame = sensors.frame_time_s if need_frame else sensors.time_s
         st = sensors.tip_state()
         p_s = loop.p_s0
+        disp = np.zeros(2)
         if loop.tracker is not None:
             loop.tracker.update(frame, tracker_mask(cam, st.p, st.R, height))
             g_now = loop.tracker.goal_px
@@ -108,18 +114,52 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
             p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
             raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
-        d = loop.predictor.predict(frame, g_now[None])[0][0]
+        goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)
+        if goal is not None:
+            t_pred = sensors.time_s
+        if loop.belief_goal is None:
+            raise GeometryError("no plausible prediction of the goal at the start")
+        d = loop.belief_goal - st.p
         height = max(-float(d[2]), 0.0)
-        loop.belief_goal = st.p + d
         xy_px = float(np.hypot(*(cam.project(st.p[None])[0] - g_now)))
-        cmd = loop.ctrl.step(st, st.p + d, float(np.linalg.norm(d)), xy_px, p_s)
+        cmd = loop.ctrl.step(st, loop.belief_goal, float(np.linalg.norm(d)), xy_px, p_s)
         if cmd.solve_ms:
             loop.solve_ms.append(cmd.solve_ms)
+        if sup is not None and not cmd.done:
+            cmd = _supervise(sup, sensors, st, cmd, p_s, disp, t_frame, t_pred)
         if loop.record is not None and k % loop.record_every == 0:
-            loop.record(frame, k, g_now, st.p + d, cmd)
+            loop.record(frame, k, g_now, loop.belief_goal, cmd)
         if cmd.done:
             loop.walls.append((time.perf_counter() - tw) * 1e3)
             break
         sensors.command(cmd.u)
         loop.walls.append((time.perf_counter() - tw) * 1e3)
     return cmd
+
+
+def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
+                  tip_p: np.ndarray, t: float) -> np.ndarray | None:
+    """The goal (3,) mm, robot frame, predicted at pixel g_now (2,) from the tip p (3,) mm at
+    time t (s); None (and the belief kept) when the supervisor finds it implausible."""
+    d = np.asarray(loop.predictor.predict(frame, g_now[None])[0][0], float)
+    goal = tip_p + d
+    if loop.supervisor is not None and not loop.supervisor.plausible(goal, t):
+        return None
+    if not np.all(np.isfinite(goal)):
+        return None
+    loop.belief_goal = goal
+    return goal
+
+
+def _supervise(sup: Any, sensors: Sensors, st: Any, cmd: Any, p_s: np.ndarray,
+               disp: np.ndarray, t_frame: float, t_pred: float) -> Any:
+    """The controller's command through the supervisor: passed, or replaced by a hold or a
+    retraction; a safe stop after too many held periods in a row."""
+    t = sensors.time_s
+    v = sup.check(t, st, cmd.u, p_s, sensors.force_xy(), disp, t - t_frame, t - t_pred)
+    if v.action == "pass":
+        return cmd
+    reason = f"supervisor {v.action}: " + "; ".join(v.reasons)
+    if v.safe_stop:
+        return replace(cmd, u=v.u, done=True, status="safe_stop", reason=reason)
+    return replace(cmd, u=v.u, reason=reason)

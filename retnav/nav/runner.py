@@ -31,6 +31,7 @@ from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
 from retnav.nav.loop import LoopState, control_loop, plane_px_to_mm
+from retnav.nav.safety import Supervisor
 from retnav.nav.sensors import Sensors
 from retnav.runinfo import write_run_files
 from retnav.sim.stage import Stage
@@ -340,7 +341,11 @@ class Navigator:
             def record(frame: np.ndarray, k: int, g_now: np.ndarray, belief: np.ndarray,
                        cmd: Any) -> None:
                 recorder.frame(w, frame, k, g_now, belief, cmd, goal_eye + w.offset)
-        loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every)
+        sup = Supervisor(app.safety, sensors.force_limit_mN, sensors.sclera_stiffness_mN_per_mm,
+                         sensors.robot_cfg, sensors.period_s)
+        sup.reset(chance.ellipsoid if chance is not None else None)
+        loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every, sup)
+        loop.belief_goal = st.p + d[0]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
         cmd = control_loop(sensors, loop, frame, goal_px.copy(), pr.max_duration_s, need_frame)

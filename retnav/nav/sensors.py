@@ -120,6 +120,7 @@ class Sensors:
         self._vel = VelocityEstimator(world.robot.period, velocity_blend, world.robot.cfg)
         self._reading: tuple[np.ndarray, np.ndarray] | None = None
         self._force_xy = np.zeros(2)
+        self.frame_time_s = 0.0
 
     # --- what a real system knows by calibration ------------------------------------------
     @property
@@ -133,13 +134,29 @@ class Sensors:
         return float(self._world.robot.period)
 
     @property
+    def force_limit_mN(self) -> float:
+        """The scleral force limit (mN), ``sclera.safe_limit_mN``."""
+        return float(self._world.cfg.sclera.safe_limit_mN)
+
+    @property
+    def sclera_stiffness_mN_per_mm(self) -> float:
+        """The sclera's nominal stiffness (mN/mm), as a literature value is known."""
+        return float(self._world.cfg.sclera.stiffness_mN_per_mm)
+
+    @property
+    def time_s(self) -> float:
+        """The robot's clock (s)."""
+        return float(self._world.t)
+
+    @property
     def robot_cfg(self) -> Any:
         """The robot's kinematic limits (``RobotConfig``)."""
         return self._world.robot.cfg
 
     # --- readings ---------------------------------------------------------------------------
     def frame(self) -> np.ndarray:
-        """The current microscope frame (H, W, 3) RGB uint8."""
+        """The current microscope frame (H, W, 3) RGB uint8 (its time: :attr:`frame_time_s`)."""
+        self.frame_time_s = self.time_s
         return self._world.render(noise=self._noise)
 
     def encoders(self) -> tuple[np.ndarray, np.ndarray]:

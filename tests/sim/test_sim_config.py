@@ -28,3 +28,15 @@ def test_negative_radius_is_a_config_error():
         load("render", ["eye.semi_axes_mm=[-2.0,11.0]"])
     with pytest.raises(ConfigError, match="robot.needle_radius_mm"):
         load("render", ["robot.needle_radius_mm=-0.05"])
+
+
+@pytest.mark.parametrize("name, override, key", [
+    ("navigate", "+protocol.bogus=1", "protocol.bogus"),
+    ("collect", "+eye.light.colour=3", "eye.light.colour"),
+    ("train", "+model.depth=34", "model.depth"),
+])
+def test_a_force_added_key_the_schema_lacks_is_refused_by_name(name, override, key):
+    from retnav.configs import load
+
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load(name, [override])
