@@ -82,6 +82,10 @@ class MPCConfig(NavigationConfig):
         funnel_height_mm: the funnel's rim: the most the goal is raised, mm.
         funnel_tolerance_mm: XY distance inside which the funnel is flat, so the tip descends
             once aligned to within it, mm.
+        follow_eye_on_failure: during a failed plan, move the tip with the incision point's
+            velocity (estimated from successive ``p_s``) instead of holding it still, so a
+            moving eye does not drag the fixed shaft through the sclera (a pure translation
+            keeps the shaft's offset from the port); the zero-velocity hold otherwise.
         ddp: solver options (the iteration limit and RCM tolerance come from the fields above).
 
     In ``retnav-navigate`` this is the ``controller`` config group; the control period and
@@ -108,6 +112,7 @@ class MPCConfig(NavigationConfig):
     funnel_slope: float = 0.0
     funnel_height_mm: float = 0.6
     funnel_tolerance_mm: float = 0.0
+    follow_eye_on_failure: bool = True
     ddp: DDPOptions = field(default_factory=DDPOptions)
 
     def __post_init__(self) -> None:
@@ -216,6 +221,8 @@ class MPCController:
         self._done: MPCCommand | None = None
         self._failures = 0
         self.last_result: DDPResult | None = None
+        self._ps_prev: np.ndarray | None = None
+        self.eye_velocity = np.zeros(3)  # mm/s, robot frame, from successive p_s
 
     # ------------------------------------------------------------------ setup
     def hover_point(self, goal_p: np.ndarray) -> np.ndarray:
@@ -253,6 +260,8 @@ class MPCController:
         self._done = None
         self._failures = 0
         self.last_result = None
+        self._ps_prev = None if p_s is None else np.asarray(p_s, float).copy()
+        self.eye_velocity = np.zeros(3)
 
     def set_chance(self, chance: ChanceConstraintLike | None) -> None:
         """Replace the retina constraint mid-run (e.g. after a geometry refit)."""
@@ -283,8 +292,28 @@ class MPCController:
         log.warning("MPC plan failed after %.2f s (%d of %d): %s; holding still", self._elapsed,
                     self._failures, self.config.max_plan_failures, reason)
         self._us = None
-        return MPCCommand(u=self.config.stop_command(state), done=False,
+        return MPCCommand(u=self._hold_command(state), done=False,
                           reason=reason.replace("safe_stop", "hold", 1), status="holding")
+
+    def _hold_command(self, state: TipState) -> np.ndarray:
+        """(6,) the command of a failed plan: toward the eye's velocity (translation only)
+        or toward rest, within the limits."""
+        c = self.config
+        if not c.follow_eye_on_failure or state is None or not state.is_finite():
+            return c.stop_command(state)
+        u = np.concatenate([self.eye_velocity - state.v, -state.w]) / c.control_period_s
+        return project_control(u, c.a_max_mm_s2, c.alpha_max_rad_s2)
+
+    def _track_eye(self, p_s: np.ndarray | None) -> None:
+        """Update :attr:`eye_velocity` from a new incision estimate p_s (3,) mm."""
+        if p_s is None or self._ps_prev is None:
+            return
+        p = np.asarray(p_s, float)
+        if not np.all(np.isfinite(p)):
+            return
+        v = (p - self._ps_prev) / self.config.control_period_s
+        self.eye_velocity = 0.5 * self.eye_velocity + 0.5 * v
+        self._ps_prev = p.copy()
 
     def shaped_goal(self, state: TipState, goal_p: np.ndarray) -> np.ndarray:
         """(3,) mm, robot frame: the goal the plan aims at, after the funnel.
@@ -451,6 +480,7 @@ class MPCController:
             prev = self._done
             return MPCCommand(u=cfg.stop_command(state_estimate), done=True,
                               reason=prev.reason, status=prev.status)
+        self._track_eye(p_s)
         goal = np.asarray(predicted_goal_p, dtype=float).reshape(-1)
         dist = float(predicted_distance_mm)
         stop = self._invalid_input(state_estimate, goal, dist, p_s) or self._stop_condition(

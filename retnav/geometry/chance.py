@@ -157,6 +157,13 @@ class ChanceConstraint:
         """From a ``GeometryEstimate`` (anything with ``center_hat``, ``L_hat``, ``Sigma``)."""
         return cls(est.center_hat, est.L_hat, est.Sigma, alpha, method)
 
+    def shifted(self, offset: np.ndarray) -> ChanceConstraint:
+        """The same constraint for the eye moved by ``offset`` (3,) mm, robot frame (a rigid
+        translation: the centre moves, the shape and its uncertainty do not)."""
+        off = np.asarray(offset, dtype=np.float64).reshape(3)
+        return ChanceConstraint(self.center_hat + off, self.L_hat, self.Sigma, self.alpha,
+                                self.method)
+
     # -- internals ------------------------------------------------------------------------
     def _prep(self, p: Any) -> tuple[np.ndarray, bool]:
         P = np.asarray(p, dtype=np.float64)

@@ -24,6 +24,8 @@ from retnav.nav.sensors import Sensors
 #: per-eye range (docs/perception.md: 4.5/9 to 7/6), with a margin: how far (per mm of
 #: height) from the tip the tip's shadow can fall, whatever the light's azimuth.
 SHADOW_REACH_PER_MM = 1.5
+#: The retina constraint follows the tracked eye in steps of this (mm).
+CHANCE_SHIFT_STEP_MM = 0.005
 
 
 @dataclass
@@ -37,6 +39,8 @@ class LoopState:
     record: Callable[..., None] | None = None  # the runner's recorder hook, or None
     record_every: int = 1
     supervisor: Any = None                     # retnav.nav.safety.Supervisor, or None
+    chance: Any = None                         # the retina constraint fitted at the click
+    chance_shift: np.ndarray = field(default_factory=lambda: np.zeros(2))  # mm, applied
     solve_ms: list[float] = field(default_factory=list)   # ms per solve
     walls: list[float] = field(default_factory=list)      # ms per period
     belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
@@ -112,6 +116,7 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
             g_now = loop.tracker.goal_px
             disp = loop.tracker.displacement_mm()
             p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
+            _move_retina(loop, disp)
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
             raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
         goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)
@@ -135,6 +140,17 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
         sensors.command(cmd.u)
         loop.walls.append((time.perf_counter() - tw) * 1e3)
     return cmd
+
+
+def _move_retina(loop: LoopState, disp: np.ndarray) -> None:
+    """Move the retina constraint with the tracked eye displacement disp (2,) mm (a stale
+    constraint, fitted where the eye was at the click, can leave the moved goal infeasible)."""
+    if loop.chance is None or not hasattr(loop.ctrl, "set_chance"):
+        return
+    if float(np.max(np.abs(disp - loop.chance_shift))) < CHANCE_SHIFT_STEP_MM:
+        return
+    loop.chance_shift = np.asarray(disp, float).copy()
+    loop.ctrl.set_chance(loop.chance.shifted(np.array([disp[0], disp[1], 0.0])))
 
 
 def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,

@@ -344,7 +344,7 @@ class Navigator:
         sup = Supervisor(app.safety, sensors.force_limit_mN, sensors.sclera_stiffness_mN_per_mm,
                          sensors.robot_cfg, sensors.period_s)
         sup.reset(chance.ellipsoid if chance is not None else None)
-        loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every, sup)
+        loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every, sup, chance)
         loop.belief_goal = st.p + d[0]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None

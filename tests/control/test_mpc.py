@@ -269,3 +269,26 @@ def test_funnel_options_are_validated() -> None:
                {"funnel_tolerance_mm": True}):
         with pytest.raises(ConfigError, match=next(iter(kw))):
             MPCConfig(**kw)
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_a_failed_plan_moves_with_the_eye_or_holds_still(follow: bool) -> None:
+    """While a plan fails, the tip follows the incision's velocity (estimated from the p_s
+    it is given, period by period) as a pure translation, or brakes to rest."""
+    sc = make_scenario(start_offset=(0.2, 0.1, 0.5))
+    cfg = MPCConfig(max_plan_failures=10, follow_eye_on_failure=follow)
+    T = cfg.control_period_s
+    ctrl = MPCController(cfg)
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    broken = _BrokenConstraint(sc.chance, sc.goal[2] + 0.2, sc.x0.p[2] + 0.01)
+    eye_v = np.array([0.6, -0.3, 0.0])  # mm/s
+    for k in range(1, 6):
+        ctrl.set_chance(broken)  # every plan fails (NaN at the start)
+        cmd = ctrl.step(sc.x0, sc.goal, 0.5, None, sc.p_s + k * T * eye_v)
+        assert not cmd.done and cmd.status == "holding"
+    if follow:
+        np.testing.assert_allclose(ctrl.eye_velocity, eye_v, rtol=0.05)
+        np.testing.assert_allclose(cmd.u[:3] * T, ctrl.eye_velocity, atol=1e-12)  # from rest
+    else:
+        np.testing.assert_allclose(cmd.u, 0.0, atol=1e-12)
+    np.testing.assert_allclose(cmd.u[3:], 0.0, atol=1e-12)  # no rotation either way

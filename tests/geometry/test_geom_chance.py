@@ -324,3 +324,16 @@ def test_vectorised_shapes(case_and_cc) -> None:
     assert np.shape(cc.value(P[0])) == () and cc.hessian(P[0]).shape == (3, 3)
     assert cc.linearized_level(P, np.stack([cc.y_hat] * 4)).shape == (4, 5)
     assert isinstance(cc.ellipsoid, Ellipsoid)
+
+
+def test_a_shifted_constraint_is_the_same_constraint_moved_rigidly():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(9, 9)) * 1e-3
+    cc = ChanceConstraint(np.array([0.3, -0.2, 12.0]),
+                          np.diag([1 / 12.0, 1 / 12.5, 1 / 11.0]), A @ A.T, 0.99)
+    off = np.array([0.8, -0.6, 0.1])
+    moved = cc.shifted(off)
+    P = rng.normal(size=(20, 3)) + np.array([0.0, 0.0, 0.5])
+    np.testing.assert_allclose(moved.value(P + off), cc.value(P), atol=1e-12)
+    g0 = cc.value_and_gradient(P)[1]
+    np.testing.assert_allclose(moved.value_and_gradient(P + off)[1], g0, atol=1e-12)

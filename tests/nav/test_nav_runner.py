@@ -18,7 +18,6 @@ SUMMARY_KEYS = ("protocol", "n_goals", "reached", "landed", "hits", "mean_x_erro
 #: What the oracle does on the first two goals of each protocol (eye seed 0), measured: the
 #: 1 mm drift's second goal loses the RCM under the drift's worst jerk and stops safely.
 EXPECTED_STATUS = {p: ["reached", "reached"] for p in ALL_PROTOCOLS}
-EXPECTED_STATUS["intact_drift_1mm"] = ["reached", "safe_stop"]
 #: Rows without the chance constraint may touch the retina; the others never do.
 NO_CC = ("open_sky_no_cc", "intact_no_cc")
 
