@@ -10,7 +10,7 @@ n_knots: 50
 hover_offset_mm: 0.05
 max_rcm_violation_mm: 0.02   # plan RCM residual that triggers a safe stop
 max_iter_warm: 1
-max_plan_failures: 8         # failed plans in a row (each holds still) before a safe stop
+max_plan_failures: 20        # failed plans in a row (each follows the eye) before a safe stop
 weights:
   w_track: 10.0              # running pull to the goal: arrive early in the 5 s horizon
 funnel_slope: 30.0           # goal raised by slope x XY error (capped): align, then stop

@@ -83,9 +83,10 @@ class MPCConfig(NavigationConfig):
         funnel_tolerance_mm: XY distance inside which the funnel is flat, so the tip descends
             once aligned to within it, mm.
         follow_eye_on_failure: during a failed plan, move the tip with the incision point's
-            velocity (estimated from successive ``p_s``) instead of holding it still, so a
-            moving eye does not drag the fixed shaft through the sclera (a pure translation
-            keeps the shaft's offset from the port); the zero-velocity hold otherwise.
+            velocity (estimated from successive ``p_s``) plus a horizontal translation that
+            closes the port's offset from the shaft (:func:`recentring_translation`), instead
+            of holding it still, so a moving or jumping eye does not drag the fixed shaft
+            through the sclera; the zero-velocity hold otherwise.
         ddp: solver options (the iteration limit and RCM tolerance come from the fields above).
 
     In ``retnav-navigate`` this is the ``controller`` config group; the control period and
@@ -184,6 +185,27 @@ class MPCCommand:
     def safe_stop(self) -> bool:
         """True for a safety stop (not for reaching the goal)."""
         return self.status == "safe_stop"
+
+
+#: How fast (1/s) a failed plan's fallback closes the port's offset from the shaft.
+RECENTRE_GAIN_PER_S = 4.0
+
+
+def recentring_translation(p: np.ndarray, axis: np.ndarray, p_s: np.ndarray) -> np.ndarray:
+    """The horizontal translation t (3,) mm (t_z = 0) that puts the shaft line (tip p (3,) mm,
+    unit axis (3,), robot frame) back through the port p_s (3,) mm without turning it.
+
+    With d = p_s - p, the shaft passes through the port when d - t is parallel to the axis:
+    t = d - (d_z / a_z) a. After a horizontal jump j of an eye whose port was on the shaft,
+    t = j exactly: the tool follows the eye rigidly. Zero for a horizontal shaft (a_z = 0).
+    """
+    d = np.asarray(p_s, float) - np.asarray(p, float)
+    a = np.asarray(axis, float)
+    if abs(a[2]) < 1e-6:
+        return np.zeros(3)
+    t = d - (d[2] / a[2]) * a
+    t[2] = 0.0
+    return t
 
 
 def zero_velocity_command(
@@ -301,7 +323,14 @@ class MPCController:
         c = self.config
         if not c.follow_eye_on_failure or state is None or not state.is_finite():
             return c.stop_command(state)
-        u = np.concatenate([self.eye_velocity - state.v, -state.w]) / c.control_period_s
+        v = self.eye_velocity.copy()
+        p_s = self.problem.p_s if self.problem is not None else None
+        if p_s is not None:  # and close what the eye moved the port off the shaft
+            v = v + RECENTRE_GAIN_PER_S * recentring_translation(state.p, state.R[:, 2], p_s)
+        n = float(np.linalg.norm(v))
+        if n > c.v_max_mm_s:
+            v *= c.v_max_mm_s / n
+        u = np.concatenate([v - state.v, -state.w]) / c.control_period_s
         return project_control(u, c.a_max_mm_s2, c.alpha_max_rad_s2)
 
     def _track_eye(self, p_s: np.ndarray | None) -> None:

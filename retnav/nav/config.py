@@ -45,7 +45,7 @@ PAPER_TABLE_I: dict[str, dict[str, Any]] = {
 ALL_PROTOCOLS = (
     "open_sky_no_cc", "open_sky_cc", "intact_no_cc", "intact_mpc_100um", "intact_mpc_300um",
     "intact_drift_100um", "intact_drift_300um", "force_mpc", "force_drift",
-    "intact_drift_500um", "intact_drift_1mm",
+    "intact_drift_500um", "intact_drift_1mm", "intact_jumps_1500um",
 )
 
 
@@ -225,11 +225,13 @@ def navigation_controller() -> MPCConfig:
         * ``max_rcm_violation_mm`` = 0.02: the encoders' orientation noise (0.2 mrad at ~15 mm
           from the incision) alone puts several um on the measured residual; 20 um is 2 mN
           of scleral force at 100 mN/mm;
-        * ``max_plan_failures`` = 8 failed plans in a row (each holds still) before a safe
-          stop.
+        * ``max_plan_failures`` = 20 failed plans in a row (1.3 s) before a safe stop: each
+          failed plan follows the eye and closes the port's offset from the shaft
+          (``follow_eye_on_failure``), which takes about 1 s after a 1.5 mm jump of the eye at
+          3 mm/s; the safety supervisor stops a real fault independently of this count.
     """
     return MPCConfig(weights=CostWeights(w_track=10.0), max_rcm_violation_mm=0.02,
-                     max_plan_failures=8, funnel_slope=30.0, funnel_height_mm=0.6,
+                     max_plan_failures=20, funnel_slope=30.0, funnel_height_mm=0.6,
                      funnel_tolerance_mm=0.011)
 
 

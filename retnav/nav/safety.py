@@ -16,8 +16,9 @@ the controller's own model (:class:`Supervisor`):
   network's frame-to-frame spread) is rejected, and the previous prediction is kept.
 
 On a violation it holds the tip (brakes to rest), or, when the force or the clearance is at
-stake, retracts it along the shaft (through the RCM, so the sclera is not loaded), and logs
-why. ``Supervisor.enabled`` can only be cleared in code (tests); no config turns it off.
+stake, retracts it along the shaft while translating the shaft back through the port (what
+relieves the sclera), and logs why. ``Supervisor.enabled`` can only be cleared in code
+(tests); no config turns it off.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from retnav.control.mpc import RECENTRE_GAIN_PER_S, recentring_translation
 from retnav.dynamics import TipState, so3_exp
 from retnav.nav.config import SupervisorConfig
 from retnav.sim.sclera import rcm_offset
@@ -172,7 +174,7 @@ class Supervisor:
         reasons: list[str] = []
         retract = False
         if u.shape != (6,) or not np.all(np.isfinite(u)):
-            return self._violate(t, st, ["command: not 6 finite numbers"], False)
+            return self._violate(t, st, ["command: not 6 finite numbers"], False, p_s)
         p, R, v_next = self._next(st, u)
         reasons += self._limits(st, u, v_next)
         f_fail, _ = self._force(st, p, R, p_s, force_xy)
@@ -192,12 +194,13 @@ class Supervisor:
         if not reasons:
             self.violations = 0
             return Verdict(u)
-        return self._violate(t, st, reasons, retract)
+        return self._violate(t, st, reasons, retract, p_s)
 
-    def _violate(self, t: float, st: TipState, reasons: list[str], retract: bool) -> Verdict:
+    def _violate(self, t: float, st: TipState, reasons: list[str], retract: bool,
+                 p_s: np.ndarray) -> Verdict:
         self.violations += 1
         action = "retract" if retract else "hold"
-        u = self.retract_u(st) if retract else self.hold_u(st)
+        u = self.retract_u(st, p_s) if retract else self.hold_u(st)
         self.log.append((t, action, tuple(reasons)))
         logger.info("supervisor %s at t=%.2f s: %s", action, t, "; ".join(reasons))
         return Verdict(u, action, tuple(reasons),
@@ -207,10 +210,18 @@ class Supervisor:
         """(6,) accelerations that brake the tip to rest, within the limits."""
         return self._towards(st, np.zeros(3))
 
-    def retract_u(self, st: TipState) -> np.ndarray:
+    def retract_u(self, st: TipState, p_s: np.ndarray | None = None) -> np.ndarray:
         """(6,) accelerations toward a slow withdrawal along the shaft (``-R[:, 2]``, out
-        through the RCM), without rotation."""
-        return self._towards(st, -self.cfg.retract_speed_mm_s * st.R[:, 2])
+        through the RCM), without rotation, plus the horizontal translation that brings the
+        shaft back through the port p_s (3,) mm when given (what relieves the sclera: a
+        withdrawal alone does not move the shaft at the port)."""
+        v = -self.cfg.retract_speed_mm_s * st.R[:, 2]
+        if p_s is not None:
+            v = v + RECENTRE_GAIN_PER_S * recentring_translation(st.p, st.R[:, 2], p_s)
+        n = float(np.linalg.norm(v))
+        if n > self.robot.v_max_mm_s:
+            v *= self.robot.v_max_mm_s / n
+        return self._towards(st, v)
 
     def _towards(self, st: TipState, v_target: np.ndarray) -> np.ndarray:
         c, T = self.robot, self.period

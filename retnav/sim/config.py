@@ -14,7 +14,7 @@ from retnav import validate as check
 from retnav.errors import ConfigError
 
 EYE_KINDS = ("open_sky", "intact")
-DRIFT_KINDS = ("none", "random", "custom")
+DRIFT_KINDS = ("none", "random", "jumps", "custom")
 
 
 @dataclass
@@ -249,6 +249,8 @@ class DriftConfig:
 
     ``random``: ``n_moves`` moves to targets drawn uniformly in +-``amplitude_mm`` per axis, each a
     minimum-jerk move of ``move_duration_s``, starting at random times in ``window_s``.
+    ``jumps``: ``n_moves`` sudden, saccade-like jumps of exactly ``amplitude_mm`` in random
+    directions (``move_duration_s`` short, e.g. [0.03, 0.06] s: within a camera frame).
     ``custom``: ``waypoints`` = [[t_start_s, x_mm, y_mm], ...], one move per waypoint.
     """
 

@@ -32,7 +32,8 @@ class Stage:
     """Piecewise minimum-jerk offset o(t); no move -> o = 0.
 
     ``random``: ``n_moves`` moves to uniform targets in +-amplitude (x, y), drawn from
-    ``cfg.seed``; ``custom``: one move per waypoint [t_start, x, y].
+    ``cfg.seed``; ``jumps``: ``n_moves`` jumps of length amplitude in random directions;
+    ``custom``: one move per waypoint [t_start, x, y].
     """
 
     def __init__(self, cfg: DriftConfig) -> None:
@@ -46,6 +47,14 @@ class Stage:
                 target = np.zeros(3)
                 target[:2] = rng.uniform(-cfg.amplitude_mm, cfg.amplitude_mm, 2)
                 self.add_move(float(t0), float(rng.uniform(*cfg.move_duration_s)), target)
+        elif cfg.kind == "jumps":
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5ACC]))
+            starts = np.sort(rng.uniform(*cfg.window_s, size=cfg.n_moves))
+            o = np.zeros(3)
+            for t0 in starts:
+                a = rng.uniform(0.0, 2.0 * np.pi)
+                o = o + cfg.amplitude_mm * np.array([np.cos(a), np.sin(a), 0.0])
+                self.add_move(float(t0), float(rng.uniform(*cfg.move_duration_s)), o.copy())
         elif cfg.kind == "custom":
             dur = float(np.mean(cfg.move_duration_s))
             for t0, x, y in sorted(cfg.waypoints):

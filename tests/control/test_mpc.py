@@ -287,8 +287,31 @@ def test_a_failed_plan_moves_with_the_eye_or_holds_still(follow: bool) -> None:
         cmd = ctrl.step(sc.x0, sc.goal, 0.5, None, sc.p_s + k * T * eye_v)
         assert not cmd.done and cmd.status == "holding"
     if follow:
+        from retnav.control.mpc import RECENTRE_GAIN_PER_S, recentring_translation
+
         np.testing.assert_allclose(ctrl.eye_velocity, eye_v, rtol=0.05)
-        np.testing.assert_allclose(cmd.u[:3] * T, ctrl.eye_velocity, atol=1e-12)  # from rest
+        # from rest: toward the eye's velocity plus closing the port's offset from the shaft
+        t = recentring_translation(sc.x0.p, sc.x0.R[:, 2], sc.p_s + 5 * T * eye_v)
+        np.testing.assert_allclose(t, 5 * T * eye_v, atol=1e-9)
+        want = ctrl.eye_velocity + RECENTRE_GAIN_PER_S * t
+        dv = cmd.u[:3] * T  # toward it, within the acceleration limit
+        step = min(np.linalg.norm(want), cfg.a_max_mm_s2 * T)
+        np.testing.assert_allclose(dv, want / np.linalg.norm(want) * step, atol=1e-12)
     else:
         np.testing.assert_allclose(cmd.u, 0.0, atol=1e-12)
     np.testing.assert_allclose(cmd.u[3:], 0.0, atol=1e-12)  # no rotation either way
+
+
+def test_recentring_translation_follows_a_horizontal_jump_of_the_eye_exactly() -> None:
+    from retnav.control.mpc import recentring_translation
+    from retnav.sim.sclera import rcm_offset
+
+    a = np.array([0.5, -0.3, -0.8])
+    a /= np.linalg.norm(a)
+    p = np.array([0.4, 0.2, 1.0])
+    port = p - 12.0 * a  # on the shaft
+    j = np.array([1.1, -0.9, 0.0])  # the eye jumps; the tool does not
+    t = recentring_translation(p, a, port + j)
+    np.testing.assert_allclose(t, j, atol=1e-12)
+    np.testing.assert_allclose(rcm_offset((p + t)[None], a[None], port + j), 0.0, atol=1e-12)
+    np.testing.assert_allclose(recentring_translation(p, a, port), 0.0, atol=1e-12)

@@ -196,3 +196,14 @@ def test_a_controller_gone_bad_mid_trial_ends_safely(tmp_path, monkeypatch):
     assert res.status == "safe_stop" and "supervisor hold" in res.reason
     assert not res.hit and res.min_clearance_mm > 0
     assert res.n_periods == 9 + 4  # 9 good periods, then 4 held ones; the 5th stops
+
+
+def test_a_force_retraction_also_brings_the_shaft_back_through_a_moved_port():
+    sup = _sup()
+    st = _tilted_state()
+    j = np.array([0.0, 1.2, 0.0])  # the eye jumped sideways: the port is off the shaft
+    v = _check(sup, st, np.zeros(6), force=(LIMIT + 5.0, 0.0), p_s=_port(st) + j)
+    assert v.action == "retract"
+    a = v.u[:3]
+    assert a @ j > 0.9 * np.linalg.norm(a) * np.linalg.norm(j) * 0.5  # mostly toward the port
+    assert a @ st.R[:, 2] < 0  # and out along the shaft, not in

@@ -121,3 +121,20 @@ def test_true_vectors_point_from_tip_to_hover_goal():
     goals = w.state.p + d
     assert np.allclose(w.project(goals), uv, atol=2.5)  # hover along the normal: ~1-2 px
     assert np.allclose(w.clearance(goals), 0.05, atol=1e-3)
+
+
+def test_jumps_are_sudden_and_exactly_their_amplitude():
+    cfg = DriftConfig(kind="jumps", amplitude_mm=1.5, n_moves=3, move_duration_s=[0.03, 0.06],
+                      window_s=[1.0, 5.0], seed=4)
+    st = Stage(cfg)
+    assert len(st.moves) == 3
+    prev = np.zeros(3)
+    for m in st.moves:
+        assert 0.03 <= m.duration <= 0.06 and 1.0 <= m.t0
+        np.testing.assert_allclose(m.start, prev, atol=1e-12)
+        assert np.linalg.norm(m.end - m.start) == pytest.approx(1.5, abs=1e-12)
+        assert m.end[2] == 0.0
+        # over within the move: the offset reaches the target at t0 + duration
+        np.testing.assert_allclose(st.offset(m.t0 + m.duration + 1e-9), m.end, atol=1e-9)
+        prev = m.end
+    assert len({tuple(np.round(m.end - m.start, 6)) for m in st.moves}) == 3  # directions vary
