@@ -24,6 +24,9 @@ from retnav.nav.sensors import Sensors
 #: per-eye range (docs/perception.md: 4.5/9 to 7/6), with a margin: how far (per mm of
 #: height) from the tip the tip's shadow can fall, whatever the light's azimuth.
 SHADOW_REACH_PER_MM = 1.5
+#: ... up to this radius (px): higher up, the shadow is far from the tip and the tracker's
+#: change mask finds it; a larger disk would hide the region the tracker needs.
+SHADOW_DISK_MAX_PX = 40.0
 #: The retina constraint follows the tracked eye in steps of this (mm).
 CHANCE_SHIFT_STEP_MM = 0.005
 
@@ -52,9 +55,10 @@ def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float
 
     The shaft is drawn from the encoder pose (tip p (3,) mm, R (3, 3), robot frame; the axis is
     ``R[:, 2]``). The shadow's pose depends on the light pipe's, which the loop does not
-    know, so the disk around the tip where the tip's shadow can fall, of radius
-    ``SHADOW_REACH_PER_MM`` x the estimated height above the retina (mm), is masked whole.
-    The shaft's own shadow beyond it is left to the tracker's robust median.
+    know: the tracker finds it in the image, as what moves unlike the eye
+    (``tracking.change_threshold``). Here a disk around the tip's nadir of radius
+    ``SHADOW_REACH_PER_MM`` x the estimated height (mm), capped at ``SHADOW_DISK_MAX_PX``,
+    covers the tip's shadow close to the retina, where it meets the tip.
     """
     import cv2
 
@@ -66,7 +70,8 @@ def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float
     h = max(float(height_mm), 0.0)
     below = np.array([tip_p[0], tip_p[1], tip_p[2] - h])
     c = camera.project(below[None])[0]
-    r_px = 20.0 + SHADOW_REACH_PER_MM * h / float(camera.mm_per_px_at(below[2]))
+    r_px = min(20.0 + SHADOW_REACH_PER_MM * h / float(camera.mm_per_px_at(below[2])),
+               SHADOW_DISK_MAX_PX)
     cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(math.ceil(r_px)), 0, -1)
     return mask
 
@@ -131,7 +136,7 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
         if cmd.solve_ms:
             loop.solve_ms.append(cmd.solve_ms)
         if sup is not None and not cmd.done:
-            cmd = _supervise(sup, sensors, st, cmd, p_s, disp, t_frame, t_pred)
+            cmd = _supervise(sup, sensors, st, cmd, p_s, disp, t_frame, t_pred, loop.tracker)
         if loop.record is not None and k % loop.record_every == 0:
             loop.record(frame, k, g_now, loop.belief_goal, cmd)
         if cmd.done:
@@ -168,11 +173,12 @@ def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
 
 
 def _supervise(sup: Any, sensors: Sensors, st: Any, cmd: Any, p_s: np.ndarray,
-               disp: np.ndarray, t_frame: float, t_pred: float) -> Any:
+               disp: np.ndarray, t_frame: float, t_pred: float, tracker: Any) -> Any:
     """The controller's command through the supervisor: passed, or replaced by a hold or a
     retraction; a safe stop after too many held periods in a row."""
     t = sensors.time_s
-    v = sup.check(t, st, cmd.u, p_s, sensors.force_xy(), disp, t - t_frame, t - t_pred)
+    locked = tracker is None or tracker.locked
+    v = sup.check(t, st, cmd.u, p_s, sensors.force_xy(), disp, t - t_frame, t - t_pred, locked)
     if v.action == "pass":
         return cmd
     reason = f"supervisor {v.action}: " + "; ".join(v.reasons)

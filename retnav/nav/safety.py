@@ -10,7 +10,7 @@ the controller's own model (:class:`Supervisor`):
 * the scleral force: the reading, and the reading predicted for the commanded motion from
   the registered RCM point and the sclera's nominal stiffness, against
   ``sclera.safe_limit_mN`` (one constant), with a warning level below it;
-* the staleness of the image and of the prediction;
+* the staleness of the image and of the prediction, and the goal tracker's lock;
 * the plausibility of the prediction: the goal (a point on the retina) moves only with the
   eye, so a jump of the predicted goal larger than the eye can move in a period (plus the
   network's frame-to-frame spread) is rejected, and the previous prediction is kept.
@@ -164,10 +164,12 @@ class Supervisor:
 
     # --- the check ----------------------------------------------------------------------------
     def check(self, t: float, st: TipState, u: np.ndarray, p_s: np.ndarray, force_xy: np.ndarray,
-              drift_xy: np.ndarray, image_age_s: float, prediction_age_s: float) -> Verdict:
+              drift_xy: np.ndarray, image_age_s: float, prediction_age_s: float,
+              tracking_ok: bool = True) -> Verdict:
         """One command u (6,) at time t (s), from tip state ``st`` (encoders), registered RCM
         point p_s (3,) mm and force reading (2,) mN; ``drift_xy`` (2,) mm: the tracked eye
-        displacement since the click. Returns the :class:`Verdict`."""
+        displacement since the click; ``tracking_ok``: the goal tracker holds its lock.
+        Returns the :class:`Verdict`."""
         u = np.asarray(u, float)
         if not self.enabled:
             return Verdict(u)
@@ -183,6 +185,8 @@ class Supervisor:
         reasons += f_fail + c_fail
         if image_age_s > self.cfg.max_image_age_s:
             reasons.append(f"image: {image_age_s:.3f} s old > {self.cfg.max_image_age_s} s")
+        if not tracking_ok:
+            reasons.append("tracking: the goal's lock is lost")
         if prediction_age_s > self.cfg.max_prediction_age_s:
             reasons.append(f"prediction: {prediction_age_s:.3f} s old > "
                            f"{self.cfg.max_prediction_age_s} s")

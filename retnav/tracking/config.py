@@ -19,6 +19,14 @@ class FlowConfig:
         inlier_px: distance (px) from the robust mean within which a flow is an inlier.
         min_points: fewest surviving corners for an estimate that holds.
         margin_px: border (px) kept clear of the image edge.
+        max_step_px: a change of the estimate larger than this between two frames is
+            verified by a global registration before it is believed (px).
+        reacquire_size: side (px) of the square window around the goal that the global
+            registration (phase correlation against the frame at the click) compares.
+        min_response: the least phase-correlation peak for a registration that holds.
+        change_threshold: grey levels by which a pixel must differ from the reference moved by
+            the last estimate to be masked as moving unlike the eye (the needle and its
+            shadow, found in the image); 0 = off.
     """
 
     roi_w: int = 300
@@ -33,11 +41,19 @@ class FlowConfig:
     inlier_px: float = 0.6
     min_points: int = 8
     margin_px: int = 48
+    max_step_px: float = 6.0
+    reacquire_size: int = 384
+    min_response: float = 0.08
+    change_threshold: float = 12.0
 
     def validate(self, prefix: str = "tracking.") -> None:
         for name in ("roi_w", "roi_h", "max_corners", "min_distance", "block_size", "win",
                      "min_points", "margin_px"):
             check.integer(f"{prefix}{name}", getattr(self, name), lo=1)
+        check.positive(f"{prefix}max_step_px", self.max_step_px)
+        check.integer(f"{prefix}reacquire_size", self.reacquire_size, lo=32)
+        check.number(f"{prefix}min_response", self.min_response, 0.0, 1.0)
+        check.number(f"{prefix}change_threshold", self.change_threshold, 0.0, 255.0)
         check.integer(f"{prefix}levels", self.levels, lo=0)
         for name in ("quality", "fb_max_px", "inlier_px"):
             check.positive(f"{prefix}{name}", getattr(self, name))

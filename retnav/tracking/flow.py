@@ -6,7 +6,10 @@ A region of ``roi`` (300 x 160 px) around the goal is taken from a reference fra
 the robust (iterated median) mean of the surviving flows. The paper compares one snapshot
 before and one after the stage moves; :class:`GoalTracker` also runs continuously at the
 camera rate, tracking each frame against the reference (no accumulated drift) with the last
-estimate as the initial guess, and re-anchoring when too few corners survive.
+estimate as the initial guess. When that fails or jumps (a sudden head movement, an
+occlusion), the frame is registered globally against the frame at the click by phase
+correlation and the lock regained from there; until then the lock is lost and navigation
+holds.
 
 Pixels: u right, v down. Pure OpenCV/numpy; nothing here knows the simulator.
 """
@@ -14,7 +17,7 @@ Pixels: u right, v down. Pure OpenCV/numpy; nothing here knows the simulator.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -22,7 +25,17 @@ import numpy as np
 from retnav.errors import ConfigError
 from retnav.tracking.config import FlowConfig
 
-__all__ = ["FlowConfig", "GoalTracker", "Shift", "estimate_shift"]
+__all__ = ["FlowConfig", "GoalTracker", "Shift", "estimate_shift", "register_global"]
+
+
+#: The re-acquisition's Lucas-Kanade accepts flows this many times further from their mean.
+REACQUIRE_INLIER_GAIN = 4.0
+
+#: How far (px) around a changed pixel corners are dropped.
+CHANGE_DILATE_PX = 15
+
+#: The global registration's high-pass (Gaussian sigma, px): vessels stay, shading goes.
+HIGHPASS_SIGMA_PX = 8.0
 
 
 @dataclass
@@ -105,6 +118,36 @@ def estimate_shift(
                  bool(inl.sum() >= cfg.min_points))
 
 
+def register_global(
+    ref: np.ndarray,
+    cur: np.ndarray,
+    center_px: np.ndarray,
+    cfg: FlowConfig | None = None,
+) -> tuple[np.ndarray, float]:
+    """The scene's translation from ``ref`` to ``cur`` by phase correlation over a square
+    window of ``cfg.reacquire_size`` px around ``center_px`` (2,) px: whole-view registration
+    that needs no initial guess (large jumps, after a lost lock).
+
+    No mask: filling the tool's pixels alike in both frames paints a pattern that does not
+    move and votes for zero shift (measured: the peak fell from 0.75 to 0.02); the thin
+    needle alone hardly votes. The Lucas-Kanade refinement that follows does mask it.
+    Returns ([du, dv] (2,) px, the correlation peak in [0, 1]: its confidence).
+    """
+    cfg = cfg or FlowConfig()
+    g0, g1 = _gray(ref).astype(np.float32), _gray(cur).astype(np.float32)
+    n = min(cfg.reacquire_size, g0.shape[0], g0.shape[1])
+    x0, y0, w, h = _roi(np.asarray(center_px, float), g0.shape, n, n)
+    a = g0[y0:y0 + h, x0:x0 + w].copy()
+    b = g1[y0:y0 + h, x0:x0 + w].copy()
+    # High-pass: the illumination's fall-off and the view's rim do not move with the eye and
+    # would vote for zero shift.
+    a = a - cv2.GaussianBlur(a, (0, 0), HIGHPASS_SIGMA_PX)
+    b = b - cv2.GaussianBlur(b, (0, 0), HIGHPASS_SIGMA_PX)
+    win = cv2.createHanningWindow((w, h), cv2.CV_32F)
+    (du, dv), response = cv2.phaseCorrelate(a, b, win)
+    return np.array([du, dv], float), float(response)
+
+
 class GoalTracker:
     """Keeps a clicked goal pixel (and the RCM point) on the moving eye.
 
@@ -123,13 +166,19 @@ class GoalTracker:
         self.goal0 = np.zeros(2)
         self.shift = np.zeros(2)
         self.base = np.zeros(2)  # shift accumulated before the last re-anchoring
+        self.ref0: np.ndarray | None = None  # the frame at the click
+        self.locked = True       # False while the goal is lost (navigation holds)
+        self.n_reacquired = 0    # global registrations run
 
     def reset(self, frame: np.ndarray, goal_px: np.ndarray) -> None:
         """Take ``frame`` as the reference with the goal at ``goal_px`` (2,)."""
         self.ref = _gray(frame).copy()
+        self.ref0 = self.ref
         self.goal0 = np.asarray(goal_px, float).copy()
         self.shift = np.zeros(2)
         self.base = np.zeros(2)
+        self.locked = True
+        self.n_reacquired = 0
 
     @property
     def goal_px(self) -> np.ndarray:
@@ -137,18 +186,62 @@ class GoalTracker:
         return self.goal0 + self.base + self.shift
 
     def update(self, frame: np.ndarray, mask: np.ndarray | None = None) -> Shift:
-        """Track ``frame`` against the reference; updates :attr:`goal_px`."""
+        """Track ``frame`` against the reference; updates :attr:`goal_px` and :attr:`locked`.
+
+        The fast path is Lucas-Kanade from the last estimate. When it fails (too few corners
+        survive) or its answer jumps by more than ``max_step_px`` since the last frame, the
+        frame is registered globally against the frame at the click
+        (:func:`register_global`) and Lucas-Kanade refined from there; if that does not hold
+        either, the lock is lost (:attr:`locked` False, the goal where it was last seen) until
+        a later frame registers again.
+        """
         if self.ref is None:
             raise ConfigError("tracker", None, "reset(frame, goal_px) before update()")
         center = self.goal0 + self.base
-        res = estimate_shift(self.ref, frame, center, self.cfg, mask, self.shift)
-        if res.ok:
+        m = self._with_changes(self.ref, frame, mask, self.shift)
+        res = estimate_shift(self.ref, frame, center, self.cfg, m, self.shift)
+        step = float(np.linalg.norm(res.shift_px - self.shift)) if res.ok else np.inf
+        if res.ok and step <= self.cfg.max_step_px:
             self.shift = res.shift_px
-        elif res.n_inliers < self.cfg.min_points:
-            # Too few corners left (large motion or occlusion): re-anchor on this frame.
-            self.base = self.base + self.shift
-            self.shift = np.zeros(2)
-            self.ref = _gray(frame).copy()
+            self.locked = True
+            return res
+        return self._reacquire(frame, mask)
+
+    def _with_changes(self, ref: np.ndarray, frame: np.ndarray, mask: np.ndarray | None,
+                      shift: np.ndarray) -> np.ndarray | None:
+        """``mask`` and-ed with where the frame differs from ``ref`` moved by ``shift`` (2,)
+        px: what moves unlike the eye (the needle, its shadow, wherever the light puts them;
+        a floater) is found in the image, not taken from the simulator."""
+        if self.cfg.change_threshold <= 0:
+            return mask
+        g = _gray(frame)
+        M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+        moved = cv2.warpAffine(ref, M, (g.shape[1], g.shape[0]), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
+        diff = cv2.absdiff(cv2.GaussianBlur(moved, (5, 5), 0), cv2.GaussianBlur(g, (5, 5), 0))
+        changed = (diff > self.cfg.change_threshold).astype(np.uint8)
+        changed = cv2.dilate(changed, np.ones((CHANGE_DILATE_PX, CHANGE_DILATE_PX), np.uint8))
+        keep = np.where(changed > 0, 0, 255).astype(np.uint8)
+        return keep if mask is None else cv2.bitwise_and(keep, mask)
+
+    def _reacquire(self, frame: np.ndarray, mask: np.ndarray | None) -> Shift:
+        """Global registration against the click frame, then Lucas-Kanade from it."""
+        self.n_reacquired += 1
+        guess, response = register_global(self.ref0, frame, self.goal_px, self.cfg)
+        res = Shift(guess, 0, 0, False)
+        if response >= self.cfg.min_response:
+            m = self._with_changes(self.ref0, frame, mask, guess)
+            # Far from the click, an intact eye's optics no longer move the view as one
+            # translation: take the motion near the goal, with looser inliers.
+            res = estimate_shift(self.ref0, frame, self.goal0, self.cfg, m, guess)
+            if not res.ok:
+                local = replace(self.cfg, inlier_px=REACQUIRE_INLIER_GAIN * self.cfg.inlier_px)
+                res = estimate_shift(self.ref0, frame, self.goal0, local, m, guess)
+        if res.ok and float(np.linalg.norm(res.shift_px - guess)) <= self.cfg.max_step_px:
+            self.ref, self.base, self.shift = self.ref0, np.zeros(2), res.shift_px
+            self.locked = True
+        else:
+            self.locked = False
         return res
 
     def displacement_mm(self) -> np.ndarray:

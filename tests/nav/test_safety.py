@@ -207,3 +207,11 @@ def test_a_force_retraction_also_brings_the_shaft_back_through_a_moved_port():
     a = v.u[:3]
     assert a @ j > 0.9 * np.linalg.norm(a) * np.linalg.norm(j) * 0.5  # mostly toward the port
     assert a @ st.R[:, 2] < 0  # and out along the shaft, not in
+
+
+def test_a_lost_tracking_lock_holds():
+    sup = _sup()
+    st = _tilted_state(v=(0.3, 0.0, 0.0))
+    v = sup.check(1.0, st, np.zeros(6), _port(st), np.zeros(2), np.zeros(2), 0.0, 0.0,
+                  tracking_ok=False)
+    assert v.action == "hold" and v.reasons == ("tracking: the goal's lock is lost",)

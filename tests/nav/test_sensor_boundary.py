@@ -175,13 +175,17 @@ def test_plane_px_to_mm_inverts_the_camera_on_its_plane():
 
 
 def test_tracker_mask_covers_the_shaft_and_a_shadow_disk_that_grows_with_height():
+    from retnav.nav.loop import SHADOW_DISK_MAX_PX
+
     w = World(load("navigate", ["protocol=intact_mpc_300um"]).world_config())
     cam = w.camera
     st = w.state
     masked = []
-    for h in (0.0, 1.0, 2.0):
+    for h in (0.0, 0.2, 2.0, 4.0):
         m = tracker_mask(cam, st.p, st.R, h)
         tip = cam.project(st.p[None])[0].round().astype(int)
         assert m[tip[1], tip[0]] == 0
         masked.append(int((m == 0).sum()))
-    assert masked[0] < masked[1] < masked[2]
+    assert masked[0] < masked[1] < masked[2] == masked[3]  # grows, then capped
+    disk = np.pi * SHADOW_DISK_MAX_PX**2
+    assert masked[3] < 2.0 * disk + masked[0]  # the cap keeps most of the view for tracking

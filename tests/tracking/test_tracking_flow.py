@@ -91,3 +91,34 @@ def test_displacement_in_mm_uses_the_mapping():
     t.reset(ref, np.array([320.0, 240.0]))
     t.update(cur)
     assert np.allclose(t.displacement_mm(), [0.1, -0.05], atol=0.002)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1.0, 2.5, 4.0])
+def test_reacquires_a_sudden_1500um_jump_within_a_pixel(world, angle):
+    """A saccade-like jump: Lucas-Kanade's answer jumps, the global registration against the
+    click frame verifies it, and the goal is found again to within 1 px."""
+    w = world
+    goal = np.array([330.0, 235.0])
+    tracker = GoalTracker()
+    tracker.reset(w.renderer.render(w.state.p, w.state.axis, np.zeros(3), None, w.camera_rng),
+                  goal)
+    off = 1.5 * np.array([np.cos(angle), np.sin(angle), 0.0])
+    tracker.update(w.renderer.render(w.state.p, w.state.axis, off, None, w.camera_rng))
+    assert tracker.locked and tracker.n_reacquired == 1
+    assert np.linalg.norm(tracker.goal_px - goal - _true_shift(w, goal, off)) <= 1.0
+
+
+def test_the_lock_is_lost_on_a_blank_frame_and_regained_after(world):
+    w = world
+    goal = np.array([330.0, 235.0])
+    tracker = GoalTracker()
+    tracker.reset(w.renderer.render(w.state.p, w.state.axis, np.zeros(3), None, w.camera_rng),
+                  goal)
+    blank = np.full((w.camera.height, w.camera.width, 3), 90, np.uint8)  # e.g. a bubble
+    tracker.update(blank)
+    assert not tracker.locked
+    np.testing.assert_allclose(tracker.goal_px, goal)  # held where it was last seen
+    off = np.array([-0.9, 0.8, 0.0])
+    tracker.update(w.renderer.render(w.state.p, w.state.axis, off, None, w.camera_rng))
+    assert tracker.locked
+    assert np.linalg.norm(tracker.goal_px - goal - _true_shift(w, goal, off)) <= 1.0
