@@ -41,6 +41,17 @@ def world(request):
     return w
 
 
+def _render(w, offset=(0.0, 0.0, 0.0)):
+    return w.renderer.render(w.state.p, w.state.axis, np.asarray(offset, float), None,
+                             w.camera_rng)
+
+
+def _tracker_at(w, goal):
+    tracker = GoalTracker()
+    tracker.reset(_render(w), goal)
+    return tracker
+
+
 def _true_shift(w, goal_px, offset):
     g0, _ = w.retina_at_pixels(goal_px[None])
     return w.camera.project(g0[0] + offset) - w.camera.project(g0[0])
@@ -65,9 +76,7 @@ def test_continuous_tracking_through_a_1mm_drift(world):
     """Beyond the paper: camera-rate tracking through a smooth 1 mm move, needle in view."""
     w = world
     goal = np.array([330.0, 235.0])
-    tracker = GoalTracker()
-    tracker.reset(w.renderer.render(w.state.p, w.state.axis, np.zeros(3), None, w.camera_rng),
-                  goal)
+    tracker = _tracker_at(w, goal)
     target = np.array([0.7, -0.7, 0.0])
     errs = []
     for s in np.linspace(0, 1, 25)[1:]:
@@ -99,11 +108,9 @@ def test_reacquires_a_sudden_1500um_jump_within_a_pixel(world, angle):
     click frame verifies it, and the goal is found again to within 1 px."""
     w = world
     goal = np.array([330.0, 235.0])
-    tracker = GoalTracker()
-    tracker.reset(w.renderer.render(w.state.p, w.state.axis, np.zeros(3), None, w.camera_rng),
-                  goal)
+    tracker = _tracker_at(w, goal)
     off = 1.5 * np.array([np.cos(angle), np.sin(angle), 0.0])
-    tracker.update(w.renderer.render(w.state.p, w.state.axis, off, None, w.camera_rng))
+    tracker.update(_render(w, off))
     assert tracker.locked and tracker.n_reacquired == 1
     assert np.linalg.norm(tracker.goal_px - goal - _true_shift(w, goal, off)) <= 1.0
 
@@ -111,14 +118,12 @@ def test_reacquires_a_sudden_1500um_jump_within_a_pixel(world, angle):
 def test_the_lock_is_lost_on_a_blank_frame_and_regained_after(world):
     w = world
     goal = np.array([330.0, 235.0])
-    tracker = GoalTracker()
-    tracker.reset(w.renderer.render(w.state.p, w.state.axis, np.zeros(3), None, w.camera_rng),
-                  goal)
+    tracker = _tracker_at(w, goal)
     blank = np.full((w.camera.height, w.camera.width, 3), 90, np.uint8)  # e.g. a bubble
     tracker.update(blank)
     assert not tracker.locked
     np.testing.assert_allclose(tracker.goal_px, goal)  # held where it was last seen
     off = np.array([-0.9, 0.8, 0.0])
-    tracker.update(w.renderer.render(w.state.p, w.state.axis, off, None, w.camera_rng))
+    tracker.update(_render(w, off))
     assert tracker.locked
     assert np.linalg.norm(tracker.goal_px - goal - _true_shift(w, goal, off)) <= 1.0
