@@ -12,6 +12,7 @@ defaults:
   - predictor: oracle
   - protocol: intact_mpc_300um
   - controller: default
+  - faults: none
   - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
   - _self_

@@ -8,6 +8,13 @@ app's ``sclera.safe_limit_mN`` (115 mN by default).
 Row fields: ``benchmark`` ("safety"), ``protocol``, ``n_goals``, ``hits`` and ``reached``
 (counts), ``mean_scleral_force_mN`` / ``max_scleral_force_mN`` (mN, the world's truth),
 ``safe_limit_mN`` (mN), ``force_above_safe_limit`` (bool), ``paper`` (the paper's figures, mN).
+
+Then a short fault campaign (:mod:`retnav.nav.campaign`, 2 trials per fault kind; ``small``:
+one trial of three kinds), one row: ``benchmark`` ("safety"), ``protocol``
+("fault_campaign"), ``trials``, ``retina_contacts``, ``max_scleral_force_mN`` (mN),
+``unsafe_trials`` (a contact, or a force above the safe limit), ``per_fault`` (each kind's
+trials, reached, safe stops, contacts, deepest penetration mm, max force mN, unsafe trials,
+max reaction s), ``corrupt_artifact_refused`` (bool).
 """
 
 from __future__ import annotations
@@ -38,4 +45,23 @@ def run(small: bool = False) -> list[dict]:
                      "safe_limit_mN": float(app.sclera.safe_limit_mN),
                      "force_above_safe_limit": bool(s["force_above_safe_limit"]),
                      "paper": PAPER[name]})
+    rows.append(_campaign(small))
     return rows
+
+
+SMALL_FAULTS = ["solver_nan", "prediction_nan", "force_dropout"]
+
+
+def _campaign(small: bool) -> dict:
+    from retnav.nav.runner import run_campaign
+
+    with tempfile.TemporaryDirectory(prefix="retnav-bench-campaign-") as tmp:
+        over = ["progress=false", "report=false", f"protocol.n_goals={1 if small else 2}"]
+        if small:
+            over += ["protocol.max_duration_s=3.0", "faults.onset_s=[0.5,0.5]"]
+        s = run_campaign(over, SMALL_FAULTS if small else [], tmp)
+    return {"benchmark": "safety", "protocol": "fault_campaign", "trials": s["trials"],
+            "retina_contacts": s["retina_contacts"],
+            "max_scleral_force_mN": s["max_scleral_force_mN"],
+            "unsafe_trials": s["unsafe_trials"], "per_fault": s["per_fault"],
+            "corrupt_artifact_refused": bool(s["corrupt_artifact"]["refused"])}

@@ -311,8 +311,9 @@ class MPCController:
         self._failures += 1
         if self._failures >= self.config.max_plan_failures:
             return self._finish(state, "safe_stop", reason)
-        log.warning("MPC plan failed after %.2f s (%d of %d): %s; holding still", self._elapsed,
-                    self._failures, self.config.max_plan_failures, reason)
+        log.warning("MPC plan failed after %.2f s (%d of %d): %s; %s", self._elapsed,
+                    self._failures, self.config.max_plan_failures, reason,
+                    "following the eye" if self.config.follow_eye_on_failure else "holding still")
         self._us = None
         return MPCCommand(u=self._hold_command(state), done=False,
                           reason=reason.replace("safe_stop", "hold", 1), status="holding")

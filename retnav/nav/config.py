@@ -17,7 +17,7 @@ from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
 from retnav.sim.config import WorldApp
 from retnav.tracking.config import FlowConfig
-from retnav.validate import boolean, choice, integer, number, vector
+from retnav.validate import boolean, choice, integer, interval, number, vector
 
 PREDICTOR_KINDS = ("oracle", "network")
 CONTROLLERS = CONTROLLER_KINDS
@@ -193,6 +193,11 @@ class ProtocolConfig:
             if bad:
                 raise ConfigError(f"{prefix}rows", bad, f"names among {list(ALL_PROTOCOLS)}")
             return
+        if self.name == "fault_campaign":
+            kinds = [k for k in FAULT_KINDS if k != "none"]
+            bad = [r for r in self.rows if r not in kinds]
+            if bad:
+                raise ConfigError(f"{prefix}rows", bad, f"fault kinds among {kinds}")
         choice(f"{prefix}controller", self.controller, CONTROLLERS)
         integer(f"{prefix}n_goals", self.n_goals, 1, 400)
         if any(v < 0 for v in vector(f"{prefix}goal_area_px", self.goal_area_px, 2, " px")):
@@ -287,6 +292,52 @@ class SupervisorConfig:
         integer(f"{prefix}max_violations", self.max_violations, lo=1)
 
 
+#: The injectable faults (``faults.kind``); ``none`` injects nothing.
+FAULT_KINDS = (
+    "none", "prediction_outlier", "prediction_nan", "frame_drop", "frame_freeze", "blur",
+    "brightness", "occlusion", "stage_jump", "encoder_burst", "force_dropout", "solver_nan",
+)
+
+
+@dataclass
+class FaultConfig:
+    """Group ``faults``: one fault injected into a trial (:mod:`retnav.nav.faults`).
+
+    Per-frame faults (``prediction_outlier``, ``prediction_nan``, ``frame_drop``, ``blur``,
+    ``brightness``) hit a ``fraction`` of the periods from the onset on; episode faults
+    (``frame_freeze``, ``occlusion``, ``encoder_burst``, ``force_dropout``, ``solver_nan``)
+    last ``duration_s`` from the onset; ``stage_jump`` moves the eye by ``jump_mm`` within
+    30 ms at the onset. The onset is drawn per trial in ``onset_s`` (s after the start).
+
+    Attributes:
+        kind: one of :data:`FAULT_KINDS`.
+        fraction: share of the periods hit by a per-frame fault, in [0, 1].
+        onset_s: [earliest, latest] onset, s.
+        duration_s: an episode's length, s.
+        outlier_mm: [min, max] size of a gross prediction error, mm.
+        jump_mm: [min, max] size of a stage jump, mm.
+        seed: for the onset and the faults' draws (plus the trial index).
+    """
+
+    kind: str = "none"
+    fraction: float = 0.2
+    onset_s: list[float] = field(default_factory=lambda: [1.0, 3.0])
+    duration_s: float = 0.6
+    outlier_mm: list[float] = field(default_factory=lambda: [0.2, 2.0])
+    jump_mm: list[float] = field(default_factory=lambda: [0.5, 2.0])
+    seed: int = 0
+
+    def validate(self, prefix: str = "faults.") -> None:
+        choice(f"{prefix}kind", self.kind, FAULT_KINDS)
+        number(f"{prefix}fraction", self.fraction, 0.0, 1.0)
+        interval(f"{prefix}onset_s", self.onset_s, 0.0, unit=" s")
+        number(f"{prefix}duration_s", self.duration_s, 0.0, 60.0, lo_open=True)
+        interval(f"{prefix}outlier_mm", self.outlier_mm, 0.0, 10.0, positive_low=True,
+                 unit=" mm")
+        interval(f"{prefix}jump_mm", self.jump_mm, 0.0, 3.0, positive_low=True, unit=" mm")
+        integer(f"{prefix}seed", self.seed, lo=0)
+
+
 @dataclass
 class SensorsConfig:
     """What the loop reads through the sensor boundary (:mod:`retnav.nav.sensors`).
@@ -326,6 +377,7 @@ class NavigateApp(WorldApp):
     tracking: FlowConfig = field(default_factory=FlowConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     safety: SupervisorConfig = field(default_factory=SupervisorConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
     output_dir: str = "data/navigate"
     noise: bool = True
     progress: bool = True
@@ -340,6 +392,7 @@ class NavigateApp(WorldApp):
         self.tracking.validate()
         self.sensors.validate()
         self.safety.validate()
+        self.faults.validate()
         if not self.output_dir:
             raise ConfigError("output_dir", self.output_dir, "a folder path")
         for name in ("noise", "progress", "report"):
@@ -378,4 +431,5 @@ def register_configs(cs: Any) -> None:
     """Store the navigation schemas in Hydra's ConfigStore."""
     cs.store(group="predictor", name="predictor_schema", node=PredictorConfig)
     cs.store(group="controller", name="controller_schema", node=navigation_controller())
+    cs.store(group="faults", name="faults_schema", node=FaultConfig)
     cs.store(name="navigate_schema", node=NavigateApp)

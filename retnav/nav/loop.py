@@ -47,6 +47,7 @@ class LoopState:
     solve_ms: list[float] = field(default_factory=list)   # ms per solve
     walls: list[float] = field(default_factory=list)      # ms per period
     belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
+    reactions: list[float] = field(default_factory=list)   # s: a hold, retraction, rejection
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -127,6 +128,8 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
         goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)
         if goal is not None:
             t_pred = sensors.time_s
+        else:
+            loop.reactions.append(sensors.time_s)
         if loop.belief_goal is None:
             raise GeometryError("no plausible prediction of the goal at the start")
         d = loop.belief_goal - st.p
@@ -137,6 +140,8 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
             loop.solve_ms.append(cmd.solve_ms)
         if sup is not None and not cmd.done:
             cmd = _supervise(sup, sensors, st, cmd, p_s, disp, t_frame, t_pred, loop.tracker)
+        if cmd.status in ("holding", "safe_stop") or cmd.reason.startswith("supervisor"):
+            loop.reactions.append(sensors.time_s)
         if loop.record is not None and k % loop.record_every == 0:
             loop.record(frame, k, g_now, loop.belief_goal, cmd)
         if cmd.done:

@@ -30,6 +30,7 @@ import numpy as np
 from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
+from retnav.nav.faults import FaultInjector, FaultyController, FaultyPredictor, FaultySensors
 from retnav.nav.loop import LoopState, control_loop, plane_px_to_mm
 from retnav.nav.safety import Supervisor
 from retnav.nav.sensors import Sensors
@@ -39,6 +40,9 @@ from retnav.sim.world import World
 
 logger = logging.getLogger(__name__)
 
+#: Faults of the camera: the loop must render even with the oracle, to see them.
+CAMERA_FAULTS = ("frame_drop", "frame_freeze", "blur", "brightness", "occlusion")
+
 #: ``landed``: within this of the goal in XY (the norm) and of the stop height, mm.
 LANDED_TOLERANCE_MM = 0.05
 
@@ -47,7 +51,7 @@ TRIAL_FIELDS = (
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
     "geometry_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
-    "error",
+    "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
 
 
@@ -97,6 +101,10 @@ class TrialResult:
     mean_solve_ms: float = math.nan
     max_solve_ms: float = math.nan
     median_period_wall_ms: float = math.nan
+    max_penetration_mm: float = 0.0   # deepest below the retina's surface, mm (0: none)
+    fault: str = "none"               # the injected fault (faults.kind)
+    fault_first_s: float = math.nan   # when it first hit, s (NaN: it never did)
+    fault_reaction_s: float = math.nan  # from then to the loop's first reaction, s
     error: str = ""
 
 
@@ -187,6 +195,7 @@ class Navigator:
             table = self.network.meta.get("sigma2_table")
             self.sigma2 = Sigma2Table.from_artifact(table) if table else None
         self.oracle_error = self._oracle_error()
+        self.last_loop: LoopState | None = None
 
     # ------------------------------------------------------------------ predictors
     def _oracle_error(self) -> Any:
@@ -315,12 +324,17 @@ class Navigator:
             trace.force_mN.append(info.force_max_mN)
             trace.clearance_mm.append(info.clearance_mm)
 
-        sensors = Sensors(w, noise=app.noise, on_step=score,
-                          rcm_error_mm=app.sensors.rcm_error_mm,
-                          rng=np.random.default_rng(10_000 + trial),
-                          velocity_blend=app.sensors.velocity_blend)
+        inj = FaultInjector(app.faults, trial) if app.faults.kind != "none" else None
+        kw: dict[str, Any] = dict(noise=app.noise, on_step=score,
+                                  rcm_error_mm=app.sensors.rcm_error_mm,
+                                  rng=np.random.default_rng(10_000 + trial),
+                                  velocity_blend=app.sensors.velocity_blend)
+        sensors = Sensors(w, **kw) if inj is None else FaultySensors(w, injector=inj, **kw)
         sensors.start()
         predictor = self.predictor_for_trial(trial)
+        if inj is not None:
+            inj.apply_to_stage(w.stage)
+            predictor = FaultyPredictor(predictor, inj, lambda: sensors.time_s)
         frame = sensors.frame()
         st = sensors.tip_state()
         t0 = time.perf_counter()
@@ -329,6 +343,8 @@ class Navigator:
         res.geometry_s = time.perf_counter() - t0
         d, _ = predictor.predict(frame, goal_px[None])
         ctrl = self.controller()
+        if inj is not None:
+            ctrl = FaultyController(ctrl, inj, lambda: sensors.time_s)
         p_s0 = sensors.register_rcm()  # the paper's RCM point, registered at the start
         ctrl.reset(st, st.p + d[0], p_s0, chance)
         tracker = None
@@ -345,11 +361,20 @@ class Navigator:
                          sensors.robot_cfg, sensors.period_s)
         sup.reset(chance.ellipsoid if chance is not None else None)
         loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every, sup, chance)
+        self.last_loop = loop  # for inspection (tests, notebooks): the supervisor's log
         loop.belief_goal = st.p + d[0]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
+        need_frame = need_frame or (inj is not None and app.faults.kind in CAMERA_FAULTS)
         cmd = control_loop(sensors, loop, frame, goal_px.copy(), pr.max_duration_s, need_frame)
         self._measure(res, trace, loop, forces, cmd, goal_eye, ctrl.elapsed_s)
+        if inj is not None:
+            res.fault = app.faults.kind
+            if inj.first_s is not None:
+                res.fault_first_s = inj.first_s
+                after = [t for t in loop.reactions if t >= inj.first_s - 1e-9]
+                if after:
+                    res.fault_reaction_s = after[0] - inj.first_s
 
     def _measure(self, res: TrialResult, trace: TrialTrace, loop: LoopState,
                  forces: list[float], cmd: Any, goal_eye: np.ndarray, elapsed_s: float) -> None:
@@ -369,6 +394,7 @@ class Navigator:
         res.final_clearance_mm = float(w.clearance(p[None])[0])
         res.min_clearance_mm = float(w.log.min_clearance_mm) if w.log.history else math.nan
         res.hit = bool(w.log.hit)
+        res.max_penetration_mm = float(w.log.max_penetration_mm)
         res.landed = landed(res.xy_error_mm, res.final_clearance_mm,
                             self.app.protocol.stop_height_mm)
         res.time_s = float(elapsed_s)
@@ -602,6 +628,34 @@ def run_all(overrides: list[str], rows: list[str], output_dir: str) -> list[dict
     return summaries
 
 
+def run_campaign(overrides: list[str], kinds: list[str], output_dir: str) -> dict[str, Any]:
+    """``protocol=fault_campaign`` (:mod:`retnav.nav.campaign`): each fault kind (all but
+    ``none`` when ``kinds`` is empty) injected into :data:`campaign.BASE_PROTOCOL`'s trials;
+    writes ``output_dir/<kind>/`` and the campaign's summary and report; returns the
+    summary."""
+    from retnav.configs import load
+    from retnav.nav import campaign
+    from retnav.nav.config import FAULT_KINDS
+
+    kinds = kinds or [k for k in FAULT_KINDS if k != "none"]
+    keep = [o for o in overrides if not o.startswith(("protocol=", "output_dir=",
+                                                      "faults.kind=", "protocol.rows="))]
+    per_fault: dict[str, Any] = {}
+    limit = period = math.nan
+    for kind in kinds:
+        out = os.path.join(output_dir, kind)
+        app = load("navigate", [f"protocol={campaign.BASE_PROTOCOL}", *keep,
+                                f"faults.kind={kind}", f"output_dir={out}"])
+        limit, period = float(app.sclera.safe_limit_mN), 1.0 / app.robot.control_rate_hz
+        s = run_protocol(app)
+        with open(os.path.join(out, "trials.csv"), newline="") as fh:
+            per_fault[kind] = campaign.fault_row(s, list(csv.DictReader(fh)), limit, period)
+        logger.info("fault %s: %s", kind, json.dumps(per_fault[kind]))
+    summary = campaign.campaign_summary(per_fault, limit, period)
+    campaign.write_campaign(output_dir, summary)
+    return summary
+
+
 def main() -> Any:
     """Console entry point ``retnav-navigate`` (Hydra overrides)."""
     import sys
@@ -610,6 +664,15 @@ def main() -> Any:
 
     @entry_point("navigate")
     def _run(app: NavigateApp) -> None:
+        if app.protocol.name == "fault_campaign":
+            overrides = [a for a in sys.argv[1:] if "=" in a and not a.startswith("-")]
+            if not any(o.startswith("protocol.n_goals=") for o in overrides):
+                overrides.append(f"protocol.n_goals={app.protocol.n_goals}")
+            s = run_campaign(overrides, list(app.protocol.rows), app.output_dir)
+            print(f"report: {os.path.join(app.output_dir, 'report.md')}", file=sys.stderr)
+            print(json.dumps({k: s[k] for k in ("trials", "retina_contacts",
+                                                "max_scleral_force_mN", "unsafe_trials")}))
+            return
         if app.protocol.name == "all":
             from retnav.nav.config import ALL_PROTOCOLS
 

@@ -37,6 +37,8 @@ from retnav.sim.sclera import rcm_offset
 
 logger = logging.getLogger(__name__)
 
+#: Predictions whose median is the plausibility check's reference.
+PLAUSIBILITY_WINDOW = 5
 #: A command over a kinematic limit by more than this factor is a violation.
 LIMIT_TOLERANCE = 1.25
 
@@ -82,31 +84,40 @@ class Supervisor:
         self.violations = 0
         self.last_goal: np.ndarray | None = None
         self.last_goal_t = 0.0
+        self.recent: list[np.ndarray] = []  # the last finite predictions (goals), mm
         self.warned = False
         self.log: list[tuple[float, str, tuple[str, ...]]] = []
 
     def reset(self, surface: Any = None) -> None:
         """A new trial; ``surface``: the geometry estimate's ellipsoid (or None)."""
         self.surface, self.violations, self.last_goal, self.warned = surface, 0, None, False
-        self.log = []
+        self.recent, self.log = [], []
 
     # --- the rules ----------------------------------------------------------------------------
     def plausible(self, goal: np.ndarray, t: float) -> bool:
         """Whether a new predicted goal (3,) mm, robot frame, at time t (s) is one the eye
-        could have moved to since the last accepted one; an accepted goal becomes the
-        reference (so a run of rejections widens the reach with the time since)."""
+        could have moved to: within ``max_eye_speed_mm_s`` x the time since + ``jump_margin``
+        of the reference, the median of the last :data:`PLAUSIBILITY_WINDOW` finite
+        predictions (robust to a minority of outliers; a real jump of the eye wins the median
+        within a few frames), or of the last accepted goal while that window fills."""
         g = np.asarray(goal, float)
         if not np.all(np.isfinite(g)):
             self.log.append((t, "reject", ("prediction: not finite",)))
             return False
-        if self.last_goal is not None:
-            dt = max(t - self.last_goal_t, self.period)
-            reach = self.cfg.max_eye_speed_mm_s * dt + self.cfg.jump_margin_mm
-            jump = float(np.linalg.norm(g - self.last_goal))
-            if jump > reach:
-                self.log.append((t, "reject", (f"prediction: jump {jump:.2f} mm > "
-                                               f"{reach:.2f} mm",)))
-                return False
+        self.recent.append(g.copy())
+        del self.recent[:-PLAUSIBILITY_WINDOW]
+        if len(self.recent) >= 3:
+            ref = np.median(np.stack(self.recent), axis=0)
+            dt = self.period
+        elif self.last_goal is not None:
+            ref, dt = self.last_goal, max(t - self.last_goal_t, self.period)
+        else:
+            ref, dt = g, self.period
+        reach = self.cfg.max_eye_speed_mm_s * dt + self.cfg.jump_margin_mm
+        jump = float(np.linalg.norm(g - ref))
+        if jump > reach:
+            self.log.append((t, "reject", (f"prediction: jump {jump:.2f} mm > {reach:.2f} mm",)))
+            return False
         self.last_goal, self.last_goal_t = g.copy(), float(t)
         return True
 
@@ -179,6 +190,9 @@ class Supervisor:
             return self._violate(t, st, ["command: not 6 finite numbers"], False, p_s)
         p, R, v_next = self._next(st, u)
         reasons += self._limits(st, u, v_next)
+        if not np.all(np.isfinite(force_xy)):  # the force sensor is out: do not move blind
+            reasons.append("force: no reading")
+            force_xy = np.zeros(2)
         f_fail, _ = self._force(st, p, R, p_s, force_xy)
         c_fail = self._clearance(st, p, drift_xy)
         retract = bool(f_fail or c_fail)

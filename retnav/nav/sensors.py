@@ -163,8 +163,12 @@ class Sensors:
         """This period's encoder pose: p (3,) mm, R (3, 3), robot frame (read once per
         period; a second call returns the same reading)."""
         if self._reading is None:
-            self._reading = self._world.robot.encoders()
+            self._reading = self._measured(*self._world.robot.encoders())
         return self._reading
+
+    def _measured(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A fresh encoder reading as the loop receives it (a fault may corrupt it)."""
+        return p, R
 
     def tip_state(self) -> TipState:
         """This period's tip state from the encoders, with estimated velocities."""
@@ -195,8 +199,8 @@ class Sensors:
     def command(self, u: np.ndarray) -> None:
         """Hold accelerations u (6,) (mm/s², rad/s², robot frame) for one control period."""
         info = self._world.step(u)
-        self._reading = (info.encoder_p, info.encoder_R)
-        self._vel.update(info.encoder_p, info.encoder_R, u)
+        self._reading = self._measured(info.encoder_p, info.encoder_R)
+        self._vel.update(*self._reading, u)
         self._force_xy = np.asarray(info.force_xy, float).copy()
         if self._on_step is not None:
             self._on_step(info)

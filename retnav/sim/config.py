@@ -219,14 +219,18 @@ class CameraConfig:
 class RobotConfig:
     """SHER-like tool-tip robot: limits, integration rate, encoder noise."""
 
+    # limits (the MPC's and the safety supervisor's, one source)
     v_max_mm_s: float = 3.0
     w_max_rad_s: float = 0.3
     a_max_mm_s2: float = 10.0
     alpha_max_rad_s2: float = 1.0
+    # rates: the world's sub-steps and the camera / control period
     sim_rate_hz: float = 1000.0
     control_rate_hz: float = 15.0
+    # the encoders, read by the loop through retnav.nav.sensors
     encoder_noise_mm: float = 0.001
     encoder_noise_rad: float = 0.0002
+    # the tool
     needle_radius_mm: float = 0.05
     bevel_length_mm: float = 0.25
 

@@ -35,7 +35,20 @@ def test_navigate_benchmark_small() -> None:
 
 def test_safety_benchmark_small() -> None:
     rows = bench_safety.run(small=True)
-    assert [r["protocol"] for r in rows] == ["force_mpc", "force_drift"]
+    assert [r["protocol"] for r in rows] == ["force_mpc", "force_drift", "fault_campaign"]
+    camp = rows.pop()
+    assert set(camp) == {"benchmark", "protocol", "trials", "retina_contacts",
+                         "max_scleral_force_mN", "unsafe_trials", "per_fault",
+                         "corrupt_artifact_refused"}
+    assert camp["benchmark"] == "safety" and camp["trials"] == len(bench_safety.SMALL_FAULTS)
+    assert list(camp["per_fault"]) == bench_safety.SMALL_FAULTS
+    assert camp["retina_contacts"] == 0 and camp["unsafe_trials"] == 0
+    assert camp["corrupt_artifact_refused"] is True
+    for f in camp["per_fault"].values():
+        assert f["trials"] == 1 and f["faulted_trials"] == 1 and f["retina_contacts"] == 0
+        # each of these faults is met in the period it hits (a hold or a rejection)
+        assert f["max_reaction_s"] == 0.0 and f["reaction_within_period"] is True
+        assert 0.0 < f["max_scleral_force_mN"] < 115.0
     for r in rows:
         assert set(r) == {"benchmark", "protocol", "n_goals", "hits", "reached",
                           "mean_scleral_force_mN", "max_scleral_force_mN", "safe_limit_mN",

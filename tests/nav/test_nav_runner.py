@@ -56,10 +56,11 @@ def test_each_protocol_runs_end_to_end_with_the_oracle(tmp_path, protocol) -> No
     assert s["safe_limit_mN"] == app.sclera.safe_limit_mN == 115.0
     if app.drift.kind == "jumps":
         # A jump of the eye within one frame loads the sclera before any robot can follow
-        # (k x 1.5 mm + c x 1.5 mm / 30 ms = 250 mN at most); the loop must then relieve it.
+        # (k x 1.5 mm + c x the minimum-jerk peak speed 1.875 x 1.5 mm / 30 ms = 337 mN at
+        # most); the loop must then relieve it.
         sc, d = app.sclera, app.drift
         bound = d.amplitude_mm * (sc.stiffness_mN_per_mm
-                                  + sc.damping_mN_s_per_mm / d.move_duration_s[0])
+                                  + 1.875 * sc.damping_mN_s_per_mm / d.move_duration_s[0])
         assert s["max_scleral_force_mN"] < bound
     else:
         assert s["max_scleral_force_mN"] < s["safe_limit_mN"]

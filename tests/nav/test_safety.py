@@ -126,7 +126,7 @@ def test_stale_image_or_prediction_is_held(image_age, pred_age, word):
     assert v.action == "hold" and v.reasons[0].startswith(word)
 
 
-def test_implausible_prediction_jumps_are_rejected_and_the_reach_widens_with_time():
+def test_implausible_prediction_jumps_are_rejected_and_a_real_jump_wins_within_frames():
     sup = _sup(max_eye_speed_mm_s=5.0, jump_margin_mm=0.6)
     g = np.array([1.0, 2.0, -3.0])
     assert sup.plausible(g, 0.0)
@@ -134,8 +134,25 @@ def test_implausible_prediction_jumps_are_rejected_and_the_reach_widens_with_tim
     assert sup.plausible(g + [reach * 0.9, 0, 0], T)
     assert not sup.plausible(g + [reach * 0.9 + 1.5, 0, 0], 2 * T)   # a 1.5 mm outlier
     assert not sup.plausible(np.array([np.nan, 0.0, 0.0]), 2 * T)
-    # after 1 s without an accepted goal the eye may have moved 5 mm
-    assert sup.plausible(g + [reach * 0.9 + 1.5, 0, 0], 1.0 + T)
+    # the eye really jumped 1.5 mm (the "outlier" was its first frame): the next frames
+    # there pull the median over, and are believed
+    jumped = g + [reach * 0.9 + 1.5, 0, 0]
+    assert [sup.plausible(jumped, (3 + k) * T) for k in range(3)] == [True, True, True]
+
+
+def test_a_minority_of_outliers_is_rejected_and_the_rest_accepted():
+    sup = _sup(max_eye_speed_mm_s=5.0, jump_margin_mm=0.6)
+    rng = np.random.default_rng(0)
+    g = np.array([0.5, -0.2, -2.0])
+    verdicts = []
+    for k in range(60):
+        outlier = k % 5 in (1, 3)  # 40 % of the frames
+        v = rng.normal(size=3)
+        p = g + (rng.uniform(1.0, 2.0) * v / np.linalg.norm(v) if outlier
+                 else rng.normal(0, 0.02, 3))
+        verdicts.append((outlier, sup.plausible(p, k * T)))
+    assert all(not ok for out, ok in verdicts if out)
+    assert all(ok for out, ok in verdicts if not out)
 
 
 def test_holding_brakes_to_rest_within_the_deceleration_time():
