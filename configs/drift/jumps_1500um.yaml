@@ -1,5 +1,6 @@
 # Saccade-like head motion: two sudden jumps of 1.5 mm in random directions, each over
-# 30-60 ms (within one or two camera frames), at random times in the first 5 s.
+# 30-60 ms (within one or two camera frames), at random times in the first 5 s, at least
+# 1 s apart.
 defaults:
   - drift_schema
   - _self_

@@ -246,7 +246,7 @@ class Navigator:
     # ------------------------------------------------------------------ one trial
     def _reset_stage(self, trial: int) -> None:
         d = self.base_drift
-        if self.app.protocol.drift_seed_per_trial and d.kind == "random":
+        if self.app.protocol.drift_seed_per_trial and d.kind in ("random", "jumps"):
             d = replace(d, seed=d.seed + trial)
         self.world.stage = Stage(d)
 

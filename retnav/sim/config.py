@@ -254,7 +254,8 @@ class DriftConfig:
     ``random``: ``n_moves`` moves to targets drawn uniformly in +-``amplitude_mm`` per axis, each a
     minimum-jerk move of ``move_duration_s``, starting at random times in ``window_s``.
     ``jumps``: ``n_moves`` sudden, saccade-like jumps of exactly ``amplitude_mm`` in random
-    directions (``move_duration_s`` short, e.g. [0.03, 0.06] s: within a camera frame).
+    directions (``move_duration_s`` short, e.g. [0.03, 0.06] s: within a camera frame), at
+    least 1 s apart (the k-th start is drawn in ``window_s`` and delayed by k s).
     ``custom``: ``waypoints`` = [[t_start_s, x_mm, y_mm], ...], one move per waypoint.
     """
 

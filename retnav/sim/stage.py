@@ -23,6 +23,10 @@ class Move:
     end: np.ndarray
 
 
+#: Jumps of a ``jumps`` drift come at least this far apart (s).
+JUMP_SEPARATION_S = 1.0
+
+
 def _min_jerk(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
     return s**3 * (10 - 15 * s + 6 * s * s)
@@ -50,6 +54,9 @@ class Stage:
         elif cfg.kind == "jumps":
             rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5ACC]))
             starts = np.sort(rng.uniform(*cfg.window_s, size=cfg.n_moves))
+            # separate jumps (saccades are): two within a frame would be one jump of up to
+            # twice the amplitude
+            starts = starts + JUMP_SEPARATION_S * np.arange(cfg.n_moves)
             o = np.zeros(3)
             for t0 in starts:
                 a = rng.uniform(0.0, 2.0 * np.pi)

@@ -250,3 +250,13 @@ def test_the_report_names_the_predictor_of_each_row(tmp_path) -> None:
     assert "| open_sky_cc | network (`data/runs/x/artifact`) | 1 | 1 | 1 |" in text
     assert "| intact_mpc_300um | oracle | 1 | 1 | 1 |" in text
     assert "0.080 / 0.070" in text
+
+
+@pytest.mark.parametrize("protocol", ["intact_drift_1mm", "intact_jumps_1500um"])
+def test_each_trial_draws_its_own_head_motion(tmp_path, protocol) -> None:
+    nav = Navigator(_app(tmp_path, protocol, 1))
+    ends = []
+    for trial in (0, 1):
+        nav._reset_stage(trial)
+        ends.append(np.concatenate([m.end for m in nav.world.stage.moves]))
+    assert ends[0].shape == ends[1].shape and not np.allclose(ends[0], ends[1])

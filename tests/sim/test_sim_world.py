@@ -129,8 +129,9 @@ def test_jumps_are_sudden_and_exactly_their_amplitude():
     st = Stage(cfg)
     assert len(st.moves) == 3
     prev = np.zeros(3)
+    assert np.all(np.diff([m.t0 for m in st.moves]) >= 1.0)  # saccades, not one big jump
     for m in st.moves:
-        assert 0.03 <= m.duration <= 0.06 and 1.0 <= m.t0
+        assert 0.03 <= m.duration <= 0.06 and 1.0 <= m.t0 <= 5.0 + 2.0
         np.testing.assert_allclose(m.start, prev, atol=1e-12)
         assert np.linalg.norm(m.end - m.start) == pytest.approx(1.5, abs=1e-12)
         assert m.end[2] == 0.0
