@@ -343,21 +343,26 @@ class SensorsConfig:
     """What the loop reads through the sensor boundary (:mod:`retnav.nav.sensors`).
 
     Attributes:
-        rcm_error_mm: size (mm) of the RCM registration error, in a random horizontal
-            direction per trial (the paper registers the incision by placing the tool tip
-            there; 0 = exact).
+        rcm_error_mm: [low, high] size (mm) of the RCM registration error, drawn per trial,
+            in a random horizontal direction (the paper registers the incision by placing the
+            tool tip there; [0, 0] = exact; of the order of 0.1-0.3 mm on a real eye).
         velocity_blend: weight in [0, 1) of the held command's prediction against the
             encoder differences in the velocity estimate (:class:`VelocityEstimator`): the
             MPC's RCM constraint is sensitive to the angular velocity, and plain differences
             of the encoders' 0.2 mrad noise give 4 mrad/s.
+        rcm_force_gain: per period, the fraction of the way the registered RCM point moves
+            toward where the force reading puts the port (offset = force / nominal
+            stiffness, perpendicular to the shaft); 0 = off (the registration is trusted).
     """
 
-    rcm_error_mm: float = 0.0
+    rcm_error_mm: list[float] = field(default_factory=lambda: [0.0, 0.0])
     velocity_blend: float = 0.9
+    rcm_force_gain: float = 0.0
 
     def validate(self, prefix: str = "sensors.") -> None:
-        number(f"{prefix}rcm_error_mm", self.rcm_error_mm, 0.0, 2.0)
+        interval(f"{prefix}rcm_error_mm", self.rcm_error_mm, 0.0, 2.0, unit=" mm")
         number(f"{prefix}velocity_blend", self.velocity_blend, 0.0, 1.0, hi_open=True)
+        number(f"{prefix}rcm_force_gain", self.rcm_force_gain, 0.0, 1.0)
 
 
 @dataclass

@@ -48,6 +48,9 @@ class LoopState:
     walls: list[float] = field(default_factory=list)      # ms per period
     belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
     reactions: list[float] = field(default_factory=list)   # s: a hold, retraction, rejection
+    rcm_force_gain: float = 0.0                # sensors.rcm_force_gain (0: off)
+    stiffness_mN_per_mm: float = 100.0         # the sclera's nominal stiffness
+    rcm_correction: np.ndarray = field(default_factory=lambda: np.zeros(3))  # mm, from force
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -123,6 +126,7 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
             disp = loop.tracker.displacement_mm()
             p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
             _move_retina(loop, disp)
+        p_s = _rcm_from_force(loop, sensors, st, p_s)
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
             raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
         goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)
@@ -150,6 +154,24 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
         sensors.command(cmd.u)
         loop.walls.append((time.perf_counter() - tw) * 1e3)
     return cmd
+
+
+def _rcm_from_force(loop: LoopState, sensors: Sensors, st: Any, p_s: np.ndarray) -> np.ndarray:
+    """The RCM point (3,) mm refined by the force reading: the sclera pushes the shaft toward
+    the port with about stiffness x offset, so the reading (tool frame, perpendicular to the
+    shaft) says where the port is; the estimate moves ``rcm_force_gain`` of the way there per
+    period (only the offset across the shaft is observable, and only it matters)."""
+    if loop.rcm_force_gain <= 0.0:
+        return p_s
+    f = sensors.force_xy()
+    if not np.all(np.isfinite(f)):
+        return p_s + loop.rcm_correction
+    a = st.R[:, 2]
+    e_meas = st.R[:, :2] @ f / loop.stiffness_mN_per_mm
+    d = p_s + loop.rcm_correction - st.p
+    e_hat = d - (d @ a) * a
+    loop.rcm_correction = loop.rcm_correction + loop.rcm_force_gain * (e_meas - e_hat)
+    return p_s + loop.rcm_correction
 
 
 def _move_retina(loop: LoopState, disp: np.ndarray) -> None:

@@ -325,10 +325,10 @@ class Navigator:
             trace.clearance_mm.append(info.clearance_mm)
 
         inj = FaultInjector(app.faults, trial) if app.faults.kind != "none" else None
+        rng = np.random.default_rng(10_000 + trial)
         kw: dict[str, Any] = dict(noise=app.noise, on_step=score,
-                                  rcm_error_mm=app.sensors.rcm_error_mm,
-                                  rng=np.random.default_rng(10_000 + trial),
-                                  velocity_blend=app.sensors.velocity_blend)
+                                  rcm_error_mm=float(rng.uniform(*app.sensors.rcm_error_mm)),
+                                  rng=rng, velocity_blend=app.sensors.velocity_blend)
         sensors = Sensors(w, **kw) if inj is None else FaultySensors(w, injector=inj, **kw)
         sensors.start()
         predictor = self.predictor_for_trial(trial)
@@ -362,6 +362,8 @@ class Navigator:
         sup.reset(chance.ellipsoid if chance is not None else None)
         loop = LoopState(predictor, ctrl, tracker, p_s0, record, pr.record_every, sup, chance)
         self.last_loop = loop  # for inspection (tests, notebooks): the supervisor's log
+        loop.rcm_force_gain = app.sensors.rcm_force_gain if p_s0 is not None else 0.0
+        loop.stiffness_mN_per_mm = sensors.sclera_stiffness_mN_per_mm
         loop.belief_goal = st.p + d[0]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None

@@ -189,3 +189,19 @@ def test_tracker_mask_covers_the_shaft_and_a_shadow_disk_that_grows_with_height(
     assert masked[0] < masked[1] < masked[2] == masked[3]  # grows, then capped
     disk = np.pi * SHADOW_DISK_MAX_PX**2
     assert masked[3] < 2.0 * disk + masked[0]  # the cap keeps most of the view for tracking
+
+
+def test_the_force_reading_corrects_a_wrong_rcm_registration(tmp_path):
+    """A 0.2 mm registration error loads the sclera with about k x 0.2 mm = 20 mN if the
+    loop trusts it; refining the RCM point from the force reading relieves it."""
+    means = {}
+    for gain in (0.0, 0.3):
+        app = load("navigate", ["protocol=intact_mpc_300um", "predictor=oracle",
+                                f"output_dir={tmp_path}", "progress=false",
+                                "sensors.rcm_error_mm=[0.2,0.2]",
+                                f"sensors.rcm_force_gain={gain}"])
+        res, _ = Navigator(app).run_trial(0, np.array([320.0, 240.0]))
+        assert res.reached and res.landed and not res.hit
+        means[gain] = res.mean_scleral_force_mN
+    assert 12.0 < means[0.0] < 25.0
+    assert means[0.3] < 0.25 * means[0.0]
