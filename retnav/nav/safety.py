@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from retnav.control.mpc import RECENTRE_GAIN_PER_S, recentring_translation
+from retnav.control.problem import project_control
 from retnav.dynamics import TipState, so3_exp
 from retnav.nav.config import SupervisorConfig
 from retnav.sim.sclera import rcm_offset
@@ -185,7 +186,6 @@ class Supervisor:
         if not self.enabled:
             return Verdict(u)
         reasons: list[str] = []
-        retract = False
         if u.shape != (6,) or not np.all(np.isfinite(u)):
             return self._violate(t, st, ["command: not 6 finite numbers"], False, p_s)
         p, R, v_next = self._next(st, u)
@@ -242,12 +242,7 @@ class Supervisor:
         return self._towards(st, v)
 
     def _towards(self, st: TipState, v_target: np.ndarray) -> np.ndarray:
-        c, T = self.robot, self.period
-        a = (v_target - st.v) / T
-        al = -st.w / T
-        na, nal = np.linalg.norm(a), np.linalg.norm(al)
-        if na > c.a_max_mm_s2:
-            a = a * (c.a_max_mm_s2 / na)
-        if nal > c.alpha_max_rad_s2:
-            al = al * (c.alpha_max_rad_s2 / nal)
-        return np.concatenate([a, al])
+        """(6,) accelerations toward velocity v_target (3,) mm/s and no rotation within one
+        period, within the acceleration limits (radially, as the robot clips)."""
+        u = np.concatenate([v_target - st.v, -st.w]) / self.period
+        return project_control(u, self.robot.a_max_mm_s2, self.robot.alpha_max_rad_s2)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from retnav.dynamics import TipState, so3_log
+from retnav.sim.robot import limit_control
 
 if TYPE_CHECKING:
     from retnav.sim.camera import Camera
@@ -78,21 +79,11 @@ class VelocityEstimator:
         return self.v, self.w
 
     def _applied(self, u: np.ndarray) -> np.ndarray:
-        """u (6,) as the robot applies it from the estimated velocities (same rule as
-        :meth:`retnav.sim.robot.Robot.limit_control`)."""
-        c, T = self.limits, self.period
-        if c is None:
+        """u (6,) as the robot applies it from the estimated velocities (the robot's own
+        rule, :func:`retnav.sim.robot.limit_control`, with its known limits)."""
+        if self.limits is None:
             return u
-        a_v = _clip_norm(u[:3], c.a_max_mm_s2)
-        a_w = _clip_norm(u[3:], c.alpha_max_rad_s2)
-        v_end = _clip_norm(self.v + T * a_v, c.v_max_mm_s)
-        w_end = _clip_norm(self.w + T * a_w, c.w_max_rad_s)
-        return np.concatenate([(v_end - self.v) / T, (w_end - self.w) / T])
-
-
-def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(x))
-    return x if n <= limit else x * (limit / n)
+        return limit_control(u, self.v, self.w, self.limits, self.period)
 
 
 class Sensors:

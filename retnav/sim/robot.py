@@ -34,6 +34,18 @@ def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
     return x if n <= limit else x * (limit / n)
 
 
+def limit_control(u: np.ndarray, v: np.ndarray, w: np.ndarray, cfg: RobotConfig,
+                  duration: float) -> np.ndarray:
+    """u (6,) [mm/s^2, rad/s^2] as the robot applies it from velocities v, w (3,) (mm/s,
+    rad/s, robot frame) over ``duration`` s: accelerations clipped to ``a_max``/``alpha_max``,
+    then so that the velocities end within ``v_max``/``w_max`` (norms, radially)."""
+    a_v = _clip_norm(u[:3], cfg.a_max_mm_s2)
+    a_w = _clip_norm(u[3:], cfg.alpha_max_rad_s2)
+    v_end = _clip_norm(v + duration * a_v, cfg.v_max_mm_s)
+    w_end = _clip_norm(w + duration * a_w, cfg.w_max_rad_s)
+    return np.concatenate([(v_end - v) / duration, (w_end - w) / duration])
+
+
 class Robot:
     """Holds the true tool-tip state and advances it under held accelerations."""
 
@@ -57,12 +69,7 @@ class Robot:
         u = np.asarray(u, float)
         if u.shape != (6,) or not np.all(np.isfinite(u)):
             raise SimulationError(f"control u must be 6 finite numbers, got {u!r}")
-        c, x = self.cfg, self.state
-        a_v = _clip_norm(u[:3], c.a_max_mm_s2)
-        a_w = _clip_norm(u[3:], c.alpha_max_rad_s2)
-        v_end = _clip_norm(x.v + duration * a_v, c.v_max_mm_s)
-        w_end = _clip_norm(x.w + duration * a_w, c.w_max_rad_s)
-        return np.concatenate([(v_end - x.v) / duration, (w_end - x.w) / duration])
+        return limit_control(u, self.state.v, self.state.w, self.cfg, duration)
 
     def advance(self, u: np.ndarray, t0: float, n_sub: int | None = None) -> Trace:
         """Advance one control period (``n_sub`` sub-steps) under held control u (6,).
