@@ -45,10 +45,12 @@ bench: $(STAMP)
 
 # The CPU recipe (README): per eye kind, record 12 eyes x 100 trajectories (light pipe pose
 # drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
-# build the fovea cache, train the fovea network for 55 min, export and evaluate.
+# build the light-aligned fovea cache with cross-goal samples, train the fovea network for
+# 55 min, export and evaluate.
 # `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
 REC := data/cpu_small/rec
-PREP := prepare.input=fovea prepare.image_size=96 prepare.far_stride=2 prepare.progress=false
+PREP := prepare.input=fovea prepare.image_size=64 'prepare.fovea_factors=[1,2,4,8]' \
+	prepare.fovea_align=light prepare.far_stride=2 prepare.cross_goals=1 prepare.progress=false
 cpu-recipe: cpu-recipe-open-sky cpu-recipe-intact
 
 cpu-recipe-open-sky: $(STAMP)

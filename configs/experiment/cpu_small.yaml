@@ -22,7 +22,11 @@ data:
     color: 0.06
     gamma: 0.15
 model:
-  input_size: 96
+  # 64 px views at x1, x2, x4, x8 (native resolution at the goal, 8.5 mm of context), turned
+  # so that the light falls along +u (the pipe's pose per eye: docs/perception.md).
+  input_size: 64
+  fovea_factors: [1, 2, 4, 8]
+  fovea_align: light
   lr: 0.002
   schedule: time_cosine
   warmup_frac: 0.04

@@ -2,7 +2,8 @@
 
 Measures the full :class:`retnav.model.predictor.NetworkPredictor` path (resize of a
 full-resolution frame or the fovea's crops, goal scaling, one batched forward, decoding) for an
-untrained network, for the fovea (96 px views, the CPU recipe's network; the headline), the
+untrained network, for the fovea (the CPU recipe's network: 64 px views at x1, x2, x4, x8,
+turned to the light; the headline), the
 paper's early fusion and the late fusion (128 px), and for each backend:
 
 * ``torch`` - the eager PyTorch graph (no export);
@@ -33,7 +34,8 @@ from retnav.model.predictor import NetworkPredictor
 N_GEOMETRY_GOALS = 200
 GOAL_BATCH1_MS = 15.0
 GOAL_GEOMETRY_BATCH_S = 1.0
-FOVEA_SIZE = 96
+FOVEA_SIZE = 64
+FOVEA_FACTORS = [1, 2, 4, 8]
 FUSIONS = ("fovea", "early", "late")
 
 
@@ -59,14 +61,16 @@ def _eager_predictor(module: RetNavModule) -> NetworkPredictor:
     cfg = module.cfg
     meta = {"input_size": cfg.input_size, "bin_spec": cfg.bin_spec().to_dict(),
             "fusion": cfg.fusion, "fovea": {"factors": list(cfg.fovea_factors),
-                                            "frame_hw": list(cfg.frame_hw)}}
+                                            "frame_hw": list(cfg.frame_hw),
+                                            "align": cfg.fovea_align}}
     return NetworkPredictor(run, meta, max_batch=256)
 
 
 def _model_config(fusion: str, size: int, src_hw: tuple[int, int]) -> ModelConfig:
     if fusion == "fovea":
-        # The CPU recipe's fovea (configs/model/resnet18_fovea.yaml): 96 px views.
+        # The CPU recipe's fovea (configs/experiment/cpu_small.yaml).
         return ModelConfig(fusion="fovea", input_size=FOVEA_SIZE if size > 32 else size,
+                           fovea_factors=list(FOVEA_FACTORS), fovea_align="light",
                            frame_hw=list(src_hw))
     return ModelConfig(fusion=fusion, input_size=size)
 
@@ -106,6 +110,8 @@ def run(small: bool = False) -> list[dict]:
                     if b != "torch":
                         preds[b] = load_predictor(art, backend=b)
             for b, pred in preds.items():
+                if pred.needs_light:  # the light pipe off the frame's right edge
+                    pred.set_light_px(np.array([1.2 * w, 0.4 * h]))
                 b1 = _median_s(lambda p=pred: p.predict(frame, one), 3 if small else 30)
                 per_goal = fusion != "late"  # one backbone pass per goal
                 reps = 1 if small else (3 if per_goal else 10)

@@ -12,6 +12,9 @@ Layout of a cache folder (memory-mappable ``.npy`` arrays plus a manifest)::
     traj_id.npy   (N,) int64, unique across the cache
     eye_id.npy    (N,) int64, the eye's seed
     clearance.npy (N,) float32 mm, the tip's true clearance
+    angle.npy     (N,) float32 rad, light-aligned fovea only: each sample's view turn
+                  (:func:`retnav.data.transforms.light_angle`); ``y`` and ``in_range`` are
+                  then of d turned into the view frame, ``d`` stays in the robot frame
     manifest.json schema version, bin spec, image size, sources and their SHA-256, counts
 
 It is written to ``<dir>.tmp`` and renamed when complete. Loading checks the manifest against
@@ -37,11 +40,37 @@ from retnav.data.bins import BinSpec
 from retnav.data.config import PrepareConfig
 from retnav.data.labels import bin_labels, trajectory_labels
 from retnav.data.mcap_io import iter_recordings, read_recording
-from retnav.data.transforms import fovea_views, resize_frame, scale_goal_px
+from retnav.data.transforms import (
+    fovea_views,
+    light_angle,
+    resize_frame,
+    scale_goal_px,
+    to_view_frame,
+)
 from retnav.errors import DataError
 
 CACHE_SCHEMA_VERSION = 1
 ARRAYS = ("images", "goal_px", "d", "y", "in_range", "traj_id", "eye_id", "clearance")
+#: Arrays only some caches hold (light-aligned fovea: ``angle``).
+OPTIONAL_ARRAYS = ("angle",)
+
+
+def light_px_from_metadata(meta: dict[str, Any], source: str = "recording") -> np.ndarray:
+    """The light pipe's tip (2,) px in the frame, from a recording's "eye" and "camera"
+    metadata (:func:`retnav.data.collect.shard_metadata`): its robot-frame position projected
+    with the recorded intrinsics, distortion and camera pose (looking down -z, v along -y)."""
+    try:
+        light = np.asarray(json.loads(meta["eye"]["light_mm"]), np.float64)
+        K = np.asarray(json.loads(meta["camera"]["K"]), np.float64)
+        dist = np.asarray(json.loads(meta["camera"]["dist"]), np.float64)
+        centre = np.asarray(json.loads(meta["camera"]["center_mm"]), np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{source}: no light pipe or camera in its metadata ({exc}); "
+                        "record it again with retnav-collect") from exc
+    rot = np.diag([1.0, -1.0, -1.0])  # robot -> camera axes (x, -y, -z)
+    rvec, _ = cv2.Rodrigues(rot)
+    uv, _ = cv2.projectPoints(light.reshape(1, 1, 3), rvec, -rot @ centre, K, dist)
+    return uv.reshape(2)
 
 
 def sha256_file(path: str, chunk: int = 1 << 20) -> str:
@@ -141,6 +170,7 @@ def _allocate(tmp: str, n: int, cfg: PrepareConfig) -> dict[str, np.ndarray]:
         "traj_id": np.zeros(n, np.int64),
         "eye_id": np.zeros(n, np.int64),
         "clearance": np.zeros(n, np.float32),
+        **({"angle": np.zeros(n, np.float32)} if cfg.fovea_align == "light" else {}),
     }
 
 
@@ -159,7 +189,11 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
         raise DataError(f"{p}: changed between the passes")
     fovea, s = cfg.input == "fovea", cfg.image_size
     n = len(keep)
-    idx, ok, report = bin_labels(d, spec)
+    angle = None
+    if cfg.fovea_align == "light":
+        angle = light_angle(goal, light_px_from_metadata(meta, p))
+    # The network learns d in its views' frame; d.npy keeps the robot frame for scoring.
+    idx, ok, report = bin_labels(d if angle is None else to_view_frame(d, angle), spec)
     last, rgb = -1, None
     for i, src in enumerate(keep):  # sorted by frame: each frame is decoded once
         if src != last:
@@ -168,7 +202,9 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
                 raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
             rgb, last = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), src
         if fovea:
-            arr["images"][row + i] = fovea_views(rgb, goal[i:i + 1], s, cfg.fovea_factors)[0]
+            arr["images"][row + i] = fovea_views(
+                rgb, goal[i:i + 1], s, cfg.fovea_factors,
+                None if angle is None else angle[i:i + 1])[0]
         else:
             arr["images"][row + i] = resize_frame(rgb, s)
         if bar is not None and i % 50 == 49:
@@ -184,6 +220,8 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
     arr["traj_id"][sl] = traj_base + inv
     arr["eye_id"][sl] = eye_seed
     arr["clearance"][sl] = [rec.states[i]["clearance_mm"] for i in keep]
+    if angle is not None:
+        arr["angle"][sl] = angle
     source = {
         "path": os.path.abspath(p),
         "sha256": sha256_file(p),
@@ -373,7 +411,8 @@ def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None
             + ". Rebuild it with the expected settings."
         )
     arrays = {}
-    for name in ARRAYS:
+    aligned = cache_input(manifest).get("align", "none") != "none"
+    for name in ARRAYS + (OPTIONAL_ARRAYS if aligned else ()):
         f = os.path.join(path, f"{name}.npy")
         if not os.path.exists(f):
             raise DataError(f"{f}: missing array of the cache")

@@ -15,6 +15,9 @@ from retnav import validate as check
 from retnav.errors import ConfigError
 from retnav.sim.config import WorldApp
 
+#: How a fovea's views are oriented: as the frame, or turned so that the light falls along +u.
+FOVEA_ALIGNS = ("none", "light")
+
 # The paper's data: 12 open-sky eyes and 14 intact eyes, 150 trajectories each.
 PAPER_EYES = {"open_sky": 12, "intact": 14}
 
@@ -65,11 +68,17 @@ class CollectConfig:
         return self.num_eyes if self.num_eyes is not None else PAPER_EYES[kind]
 
 
-def input_spec(kind: str, size: int, factors: list[int]) -> dict[str, Any]:
+def input_spec(kind: str, size: int, factors: list[int], align: str = "none"
+               ) -> dict[str, Any]:
     """A cache's input as its manifest records it, and as a model expects it: ``{"kind":
-    "frame", "size": S}`` or ``{"kind": "fovea", "size": S, "factors": [...]}``."""
+    "frame", "size": S}`` or ``{"kind": "fovea", "size": S, "factors": [...]}``, with
+    ``"align": "light"`` for views turned so that the light falls along +u."""
     if kind == "fovea":
-        return {"kind": "fovea", "size": int(size), "factors": [int(k) for k in factors]}
+        spec: dict[str, Any] = {"kind": "fovea", "size": int(size),
+                                "factors": [int(k) for k in factors]}
+        if align != "none":
+            spec["align"] = str(align)
+        return spec
     return {"kind": "frame", "size": int(size)}
 
 
@@ -80,10 +89,14 @@ class PrepareConfig:
     ``input``: ``"frame"`` stores the whole frame resized to ``image_size`` px (the paper's
     input); ``"fovea"`` stores, per frame, goal-centred views of ``image_size`` px at the
     shrink factors ``fovea_factors`` (:func:`retnav.data.transforms.fovea_views`), with the
-    goal in full-frame pixels. ``far_stride``: keep every frame within ``far_mm`` of the goal
-    and only every ``far_stride``-th one beyond (1 = all), so the last millimetres, which
-    navigation needs, weigh more. ``bins``: lower edges (mm) per axis, bin width (mm) and
-    counts, the paper's defaults.
+    goal in full-frame pixels. ``fovea_align``: ``"none"`` keeps the frame's orientation;
+    ``"light"`` turns each sample's views (and its label's XY) so that the direction from the
+    light pipe's tip to the goal, where the shadow falls, points along +u
+    (:func:`retnav.data.transforms.light_angle`; the pipe's pose comes from the recording's
+    metadata, as a calibration gives it in navigation). ``far_stride``: keep every frame
+    within ``far_mm`` of the goal and only every ``far_stride``-th one beyond (1 = all), so
+    the last millimetres, which navigation needs, weigh more. ``bins``: lower edges (mm) per
+    axis, bin width (mm) and counts, the paper's defaults.
     """
 
     image_size: int = 128
@@ -93,6 +106,7 @@ class PrepareConfig:
     progress: bool = True
     input: str = "frame"
     fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
+    fovea_align: str = "none"
     far_mm: float = 3.0
     far_stride: int = 1
     cross_goals: int = 0
@@ -110,6 +124,10 @@ class PrepareConfig:
         check.boolean(f"{prefix}progress", self.progress)
         check.choice(f"{prefix}input", self.input, ("frame", "fovea"))
         check.factors(f"{prefix}fovea_factors", self.fovea_factors)
+        check.choice(f"{prefix}fovea_align", self.fovea_align, FOVEA_ALIGNS)
+        if self.fovea_align != "none" and self.input != "fovea":
+            raise ConfigError(f"{prefix}fovea_align", self.fovea_align,
+                              "'none' unless prepare.input='fovea'")
         check.number(f"{prefix}far_mm", self.far_mm, 0.0, 20.0, lo_open=True, unit=" mm")
         check.integer(f"{prefix}far_stride", self.far_stride, lo=1)
         check.integer(f"{prefix}cross_goals", self.cross_goals, 0, 16)
@@ -117,7 +135,7 @@ class PrepareConfig:
 
     def input_spec(self) -> dict[str, Any]:
         """What the cache's ``images`` hold, as recorded in its manifest."""
-        return input_spec(self.input, self.image_size, self.fovea_factors)
+        return input_spec(self.input, self.image_size, self.fovea_factors, self.fovea_align)
 
     def bin_spec(self) -> Any:
         from retnav.data.bins import BinSpec

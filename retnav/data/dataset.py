@@ -18,6 +18,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from retnav.data.cache import Cache, load_cache
 from retnav.data.config import Augment, DataConfig
+from retnav.data.transforms import to_view_frame
 from retnav.errors import ConfigError
 
 __all__ = ["Augment", "CacheDataset", "DataConfig", "RetinaDataModule", "make_loader",
@@ -54,6 +55,8 @@ class CacheDataset(Dataset):
 
     Each sample: ``image`` uint8 (S, S, 3), ``goal_px`` float32 (2,), ``y`` int64 (3,),
     ``d`` float32 (3,) mm, ``traj_id`` int64. ``__getitems__`` returns a whole batch at once.
+    For a light-aligned cache (an ``angle`` array) ``d`` is in each sample's view frame, as
+    ``y`` is (:func:`retnav.data.transforms.to_view_frame`).
     """
 
     def __init__(
@@ -74,7 +77,10 @@ class CacheDataset(Dataset):
         self.rng = np.random.default_rng(seed)
         # Small arrays live in memory; images stay memory-mapped.
         self._goal = np.ascontiguousarray(a["goal_px"])
-        self._d = np.ascontiguousarray(a["d"])
+        d = np.asarray(a["d"])
+        if "angle" in a:
+            d = to_view_frame(d, np.asarray(a["angle"])).astype(np.float32)
+        self._d = np.ascontiguousarray(d)
         self._y = np.ascontiguousarray(a["y"])
         self._traj = np.ascontiguousarray(a["traj_id"])
         self._images = a["images"]

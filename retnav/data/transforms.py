@@ -133,11 +133,61 @@ def fovea_pyramid(frame: np.ndarray, factors: tuple[int, ...] | list[int] = FOVE
     return out
 
 
+def light_angle(goal_px: np.ndarray, light_px: np.ndarray) -> np.ndarray:
+    """The image direction in which the tip's shadow falls at each goal: the angle of
+    goal - light, where the light pipe's tip projects to ``light_px``.
+
+    Args:
+        goal_px: (N, 2) px (u right, v down); light_px: (2,) px, the light pipe's tip.
+    Returns:
+        (N,) rad, atan2(dv, du) of goal - light (u right, v down).
+    """
+    g = _check_goals(goal_px)
+    lp = np.asarray(light_px, np.float64).reshape(-1)
+    if lp.shape != (2,) or not np.isfinite(lp).all():
+        raise ConfigError("light_px", np.asarray(light_px).tolist(), "two finite pixels (u, v)")
+    return np.arctan2(g[:, 1] - lp[1], g[:, 0] - lp[0])
+
+
+def to_view_frame(d: np.ndarray, angle: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """Tip-to-goal vectors from the robot frame into a light-aligned view's frame (or back).
+
+    A view turned by ``angle`` (see :func:`fovea_views`) shows an image direction at angle
+    a at a - angle. The image's v runs along -y of the robot, so in the robot's (x, y) the
+    view frame is the robot frame turned by +angle: d_view_xy = R(angle) d_xy; z is untouched.
+
+    Args:
+        d: (N, 3) mm (robot frame, or the view frame with ``inverse``); angle: (N,) rad.
+    Returns:
+        (N, 3) mm in the view frame (robot frame with ``inverse``).
+    """
+    d = np.asarray(d, np.float64)
+    a = -np.asarray(angle, np.float64) if inverse else np.asarray(angle, np.float64)
+    c, s = np.cos(a), np.sin(a)
+    out = d.copy()
+    out[:, 0] = c * d[:, 0] - s * d[:, 1]
+    out[:, 1] = s * d[:, 0] + c * d[:, 1]
+    return out
+
+
+def std_to_robot(std: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Per-axis standard deviations (N, 3) mm of a view-frame prediction as robot-frame ones:
+    independent errors along the view axes, turned by -angle (N,) rad; the cross term is
+    dropped (the navigation reads per-axis variances)."""
+    sd = np.asarray(std, np.float64)
+    c2, s2 = np.cos(angle) ** 2, np.sin(angle) ** 2
+    out = sd.copy()
+    out[:, 0] = np.sqrt(c2 * sd[:, 0] ** 2 + s2 * sd[:, 1] ** 2)
+    out[:, 1] = np.sqrt(s2 * sd[:, 0] ** 2 + c2 * sd[:, 1] ** 2)
+    return out
+
+
 def fovea_views(
     frame: np.ndarray | list[np.ndarray],
     goal_px: np.ndarray,
     size: int,
     factors: tuple[int, ...] | list[int] = FOVEA_FACTORS,
+    angle: np.ndarray | None = None,
 ) -> np.ndarray:
     """Goal-centred crops at several scales: the network's fovea input.
 
@@ -152,6 +202,10 @@ def fovea_views(
         goal_px: (N, 2) float px (u right, v down) in the full-resolution frame.
         size: side of each view (px).
         factors: increasing integer shrink factors.
+        angle: (N,) rad or None. Turn each goal's views so that the image direction
+            ``angle`` (e.g. :func:`light_angle`, where the shadow falls) points along +u of
+            the view: a source offset q from the goal appears at R(-angle) q / factor. The
+            labels turn with it (:func:`to_view_frame`).
 
     Returns:
         (N, K, size, size, 3) uint8 RGB, K = len(factors).
@@ -162,10 +216,25 @@ def fovea_views(
     if len(levels) != len(factors):
         raise DataError(f"{len(levels)} pyramid levels for {len(factors)} fovea factors")
     g = _check_goals(goal_px)
+    if angle is not None:
+        angle = np.asarray(angle, np.float64).reshape(-1)
+        if angle.shape != (len(g),) or not np.isfinite(angle).all():
+            raise ConfigError("angle", f"shape {angle.shape}", f"({len(g)},) finite radians")
     out = np.empty((len(g), len(factors), size, size, 3), np.uint8)
+    h = (size - 1) / 2.0
     for k, (lvl, f) in enumerate(zip(levels, factors, strict=True)):
         # A source pixel centre u maps to (u + 0.5) / f - 0.5 in the level shrunk by f.
         c = (g + 0.5) / f - 0.5
         for i in range(len(g)):
-            out[i, k] = cv2.getRectSubPix(lvl, (size, size), (float(c[i, 0]), float(c[i, 1])))
+            if angle is None:
+                out[i, k] = cv2.getRectSubPix(lvl, (size, size),
+                                              (float(c[i, 0]), float(c[i, 1])))
+                continue
+            # view pixel q (from the centre) samples the level at c + R(angle) q
+            co, si = float(np.cos(angle[i])), float(np.sin(angle[i]))
+            m = np.array([[co, -si, c[i, 0] - co * h + si * h],
+                          [si, co, c[i, 1] - si * h - co * h]])
+            out[i, k] = cv2.warpAffine(lvl, m, (size, size),
+                                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                       borderMode=cv2.BORDER_REPLICATE)
     return out

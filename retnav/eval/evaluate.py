@@ -74,10 +74,12 @@ def predict_indices(predictor: Any, cache: Any, idx: np.ndarray, progress: bool 
         from tqdm import tqdm
 
         it = tqdm(it, desc=desc, unit="sample", leave=False)
+    angle = a.get("angle")
     for k in it:
         i = int(idx[k])
         d, _ = predictor.predict_resized(np.asarray(a["images"][i]),
-                                         np.asarray(a["goal_px"][i], np.float32)[None])
+                                         np.asarray(a["goal_px"][i], np.float32)[None],
+                                         None if angle is None else angle[i:i + 1])
         out[k] = d[0]
     return out
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from retnav import validate as check
 from retnav.data.bins import BinSpec
-from retnav.data.config import DataConfig
+from retnav.data.config import FOVEA_ALIGNS, DataConfig
 from retnav.errors import ConfigError
 
 ARCHS = ("resnet18",)
@@ -69,6 +69,9 @@ class ModelConfig:
             around the goal, coarser context around it; see
             :func:`retnav.data.transforms.fovea_views`), stacked as channels with the goal's
             normalised position in the ``frame_hw`` frame, one forward per goal.
+        fovea_align: ``"none"``, or ``"light"``: views turned so that the light falls along
+            +u and d predicted in the views' frame (the predictor turns it back; it needs the
+            light pipe's calibrated pose). Must match the cache's ``prepare.fovea_align``.
         mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
             whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
             binary disc; the goal is quantised to whole pixels of the resized input).
@@ -115,6 +118,7 @@ class ModelConfig:
     last_mm: float = 2.0
     channels_last: bool = True
     fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
+    fovea_align: str = "none"
     frame_hw: list[int] = field(default_factory=lambda: [480, 640])
 
     def input_spec(self) -> dict[str, Any]:
@@ -122,7 +126,7 @@ class ModelConfig:
         from retnav.data.config import input_spec
 
         return input_spec("fovea" if self.fusion == "fovea" else "frame", self.input_size,
-                          self.fovea_factors)
+                          self.fovea_factors, self.fovea_align)
 
     def validate(self) -> ModelConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
@@ -154,6 +158,10 @@ class ModelConfig:
         check.boolean("model.channels_last", self.channels_last)
         check.positive("model.last_mm", self.last_mm, " mm")
         check.factors("model.fovea_factors", self.fovea_factors)
+        check.choice("model.fovea_align", self.fovea_align, FOVEA_ALIGNS)
+        if self.fovea_align != "none" and self.fusion != "fovea":
+            raise ConfigError("model.fovea_align", self.fovea_align,
+                              "'none' unless model.fusion='fovea'")
         hw = list(self.frame_hw)
         if len(hw) != 2 or not all(check.is_number(v) and isinstance(v, int) and v >= 16
                                    for v in hw):

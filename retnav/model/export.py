@@ -318,7 +318,8 @@ def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: An
                               + ("goal_px in full-frame px" if fovea else
                                  "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
         "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
-                   "frame_hw": [int(v) for v in cfg.frame_hw]} if fovea else None),
+                   "frame_hw": [int(v) for v in cfg.frame_hw],
+                   "align": cfg.fovea_align} if fovea else None),
         "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean), "std": list(cfg.std)},
         "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
         "decode": cfg.decode,

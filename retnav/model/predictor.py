@@ -15,7 +15,15 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from retnav.data.bins import BinSpec
-from retnav.data.transforms import fovea_pyramid, fovea_views, resize_frame, scale_goal_px
+from retnav.data.transforms import (
+    fovea_pyramid,
+    fovea_views,
+    light_angle,
+    resize_frame,
+    scale_goal_px,
+    std_to_robot,
+    to_view_frame,
+)
 from retnav.errors import ConfigError, DataError
 
 #: Runs the exported graph: image (1, S, S, 3) uint8, goal_px (N, 2) float32 resized px ->
@@ -81,7 +89,10 @@ class NetworkPredictor:
     ``max_batch`` (one forward for N <= max_batch). With a late-fusion artifact the graph
     computes the image features once per chunk. With a fovea artifact the predictor cuts
     each goal's views from the full frame (:func:`retnav.data.transforms.fovea_views`, the
-    cache's own function), so no caller can crop differently from training.
+    cache's own function), so no caller can crop differently from training. A light-aligned
+    fovea artifact (sidecar ``fovea.align = "light"``) turns each goal's views so that the
+    light falls along +u and turns the prediction back into the robot frame; it needs the
+    light pipe's tip in the frame from a calibration (:meth:`set_light_px`).
 
     Args:
         runner: the graph (see :data:`Runner`).
@@ -104,17 +115,45 @@ class NetworkPredictor:
             raise DataError(f"{meta.get('_sidecar_path', 'sidecar')}: a fovea artifact without "
                             "fovea.factors")
         self.frame_hw: tuple[int, ...] = tuple(int(v) for v in fov.get("frame_hw", ()))
+        self.align = str(fov.get("align", "none"))
+        if self.align not in ("none", "light"):
+            raise DataError(f"{meta.get('_sidecar_path', 'sidecar')}: fovea.align "
+                            f"{self.align!r}; expected 'none' or 'light'")
+        self.light_px: np.ndarray | None = None
 
-    def predict_views(self, views: np.ndarray, goal_px: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def needs_light(self) -> bool:
+        """Whether :meth:`predict` needs the light pipe's pose (:meth:`set_light_px`)."""
+        return self.align == "light"
+
+    def set_light_px(self, light_px: np.ndarray) -> None:
+        """The light pipe's tip (2,) px (u right, v down) in the full-resolution frame, as a
+        calibration gives it (``Sensors.light_px``); used by light-aligned artifacts."""
+        lp = np.asarray(light_px, np.float64).reshape(-1)
+        if lp.shape != (2,) or not np.isfinite(lp).all():
+            raise ConfigError("light_px", np.asarray(light_px).tolist(),
+                              "two finite pixels (u, v)")
+        self.light_px = lp
+
+    def predict_views(self, views: np.ndarray, goal_px: np.ndarray,
+                      angle: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fovea artifacts: (N, K, S, S, 3) uint8 views (:func:`fovea_views`) and their (N, 2)
-        full-frame goal px -> (N, 3) d_mm and (N, 3) std_mm, float64."""
+        full-frame goal px -> (N, 3) d_mm and (N, 3) std_mm, float64, robot frame. A
+        light-aligned artifact needs the views' turn ``angle`` (N,) rad."""
         s, k = self.input_size, len(self.fovea_factors)
         g = np.ascontiguousarray(goal_px, dtype=np.float32).reshape(-1, 2)
         if views.shape != (len(g), k, s, s, 3) or views.dtype != np.uint8:
             raise DataError(f"fovea views have shape {views.shape}, dtype {views.dtype}; "
                             f"expected ({len(g)}, {k}, {s}, {s}, 3) uint8")
-        return self._run_chunks(lambda i, j: (np.ascontiguousarray(views[i:j]), g[i:j]), len(g))
+        if self.needs_light and angle is None:
+            raise DataError("this artifact's views are light-aligned (fovea.align='light'); "
+                            "give each view's turn angle (retnav.data.transforms.light_angle)")
+        d, sd = self._run_chunks(lambda i, j: (np.ascontiguousarray(views[i:j]), g[i:j]),
+                                 len(g))
+        if self.needs_light:
+            a = np.asarray(angle, np.float64).reshape(-1)
+            return to_view_frame(d, a, inverse=True), std_to_robot(sd, a)
+        return d, sd
 
     def _run_chunks(self, chunk: Callable[[int, int], tuple[np.ndarray, np.ndarray]], n: int
                     ) -> tuple[np.ndarray, np.ndarray]:
@@ -128,15 +167,16 @@ class NetworkPredictor:
             raise DataError("the network returned a non-finite prediction")
         return d, sd
 
-    def predict_resized(self, small: np.ndarray, goal_small: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
+    def predict_resized(self, small: np.ndarray, goal_small: np.ndarray,
+                        angle: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`predict` on the network's input as the training cache stores it: an
         already resized (S, S, 3) uint8 image and (N, 2) resized-px goals, or for a fovea
-        artifact the (N, K, S, S, 3) (or one (K, S, S, 3)) views and (N, 2) full-frame goals;
-        returns (N, 3) d_mm and (N, 3) std_mm, float64."""
+        artifact the (N, K, S, S, 3) (or one (K, S, S, 3)) views and (N, 2) full-frame goals
+        (and, light-aligned, the cache's ``angle`` (N,) rad); returns (N, 3) d_mm and (N, 3)
+        std_mm, float64, robot frame."""
         if self.fusion == "fovea":
             v = small if small.ndim == 5 else small[None]
-            return self.predict_views(v, goal_small)
+            return self.predict_views(v, goal_small, angle)
         s = self.input_size
         if small.shape != (s, s, 3) or small.dtype != np.uint8:
             raise DataError(f"resized image has shape {small.shape}, dtype {small.dtype}; "
@@ -154,8 +194,16 @@ class NetworkPredictor:
             if self.frame_hw and tuple(image.shape[:2]) != self.frame_hw:
                 raise DataError(f"frame is {image.shape[1]}x{image.shape[0]} px; the fovea "
                                 f"network was trained on {self.frame_hw[1]}x{self.frame_hw[0]}")
+            angle = None
+            if self.needs_light:
+                if self.light_px is None:
+                    raise DataError("this artifact's fovea is light-aligned "
+                                    "(fovea.align='light'): give the light pipe's calibrated "
+                                    "tip first (NetworkPredictor.set_light_px)")
+                angle = light_angle(g, self.light_px)
             pyr = fovea_pyramid(image, self.fovea_factors)
-            return self.predict_views(fovea_views(pyr, g, self.input_size, self.fovea_factors), g)
+            views = fovea_views(pyr, g, self.input_size, self.fovea_factors, angle)
+            return self.predict_views(views, g, angle)
         small = resize_frame(image, self.input_size)
         gs = scale_goal_px(g, image.shape[:2], self.input_size)
         return self.predict_resized(small, gs)

@@ -353,14 +353,20 @@ class SensorsConfig:
         rcm_force_gain: per period, the fraction of the way the registered RCM point moves
             toward where the force reading puts the port (offset = force / nominal
             stiffness, perpendicular to the shaft); 0 = off (the registration is trusted).
+        light_error_mm: [low, high] size (mm) of the error of the light pipe's calibrated
+            tip, drawn per trial in a random direction; read only by light-aligned networks
+            (``Sensors.light_px``). The pipe's tip is located once per eye, e.g. by touching
+            it with the tool or by its reflex in the image: of the order of 0.5 mm.
     """
 
     rcm_error_mm: list[float] = field(default_factory=lambda: [0.0, 0.0])
     velocity_blend: float = 0.9
     rcm_force_gain: float = 0.0
+    light_error_mm: list[float] = field(default_factory=lambda: [0.2, 0.5])
 
     def validate(self, prefix: str = "sensors.") -> None:
         interval(f"{prefix}rcm_error_mm", self.rcm_error_mm, 0.0, 2.0, unit=" mm")
+        interval(f"{prefix}light_error_mm", self.light_error_mm, 0.0, 5.0, unit=" mm")
         number(f"{prefix}velocity_blend", self.velocity_blend, 0.0, 1.0, hi_open=True)
         number(f"{prefix}rcm_force_gain", self.rcm_force_gain, 0.0, 1.0)
 

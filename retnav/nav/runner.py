@@ -326,12 +326,17 @@ class Navigator:
 
         inj = FaultInjector(app.faults, trial) if app.faults.kind != "none" else None
         rng = np.random.default_rng(10_000 + trial)
+        lrng = np.random.default_rng([20_000, trial])  # its own stream: the other draws stay
         kw: dict[str, Any] = dict(noise=app.noise, on_step=score,
                                   rcm_error_mm=float(rng.uniform(*app.sensors.rcm_error_mm)),
-                                  rng=rng, velocity_blend=app.sensors.velocity_blend)
+                                  rng=rng, velocity_blend=app.sensors.velocity_blend,
+                                  light_error_mm=float(lrng.uniform(*app.sensors.light_error_mm)),
+                                  light_rng=lrng)
         sensors = Sensors(w, **kw) if inj is None else FaultySensors(w, injector=inj, **kw)
         sensors.start()
         predictor = self.predictor_for_trial(trial)
+        if getattr(predictor, "needs_light", False):
+            predictor.set_light_px(sensors.light_px())
         if inj is not None:
             inj.apply_to_stage(w.stage)
             predictor = FaultyPredictor(predictor, inj, lambda: sensors.time_s)

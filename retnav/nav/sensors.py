@@ -97,16 +97,22 @@ class Sensors:
             :meth:`register_rcm` in a uniformly random direction in the horizontal plane.
         rng: for the registration error.
         velocity_blend: see :class:`VelocityEstimator`.
+        light_error_mm: size (mm) of the error of the light pipe's calibrated tip, in a
+            random direction drawn once per :class:`Sensors` (one trial) from ``light_rng``
+            (its own stream, so that it does not change the other draws).
     """
 
     def __init__(self, world: World, noise: bool = True,
                  on_step: Callable[[StepInfo], None] | None = None,
                  rcm_error_mm: float = 0.0, rng: np.random.Generator | None = None,
-                 velocity_blend: float = 0.9) -> None:
+                 velocity_blend: float = 0.9, light_error_mm: float = 0.0,
+                 light_rng: np.random.Generator | None = None) -> None:
         self._world = world
         self._noise = bool(noise)
         self._on_step = on_step
         self._rcm_error = float(rcm_error_mm)
+        v = (light_rng or np.random.default_rng(1)).normal(size=3)
+        self._light_err = float(light_error_mm) * v / np.linalg.norm(v)
         self._rng = rng or np.random.default_rng(0)
         self._vel = VelocityEstimator(world.robot.period, velocity_blend, world.robot.cfg)
         self._reading: tuple[np.ndarray, np.ndarray] | None = None
@@ -133,6 +139,13 @@ class Sensors:
     def sclera_stiffness_mN_per_mm(self) -> float:
         """The sclera's nominal stiffness (mN/mm), as a literature value is known."""
         return float(self._world.cfg.sclera.stiffness_mN_per_mm)
+
+    def light_px(self) -> np.ndarray:
+        """The light pipe's tip (2,) px in the frame, as calibrated at the trial's start: its
+        pose in the eye (the eye as placed now) plus the calibration error, projected by the
+        calibrated camera. The pipe moves with the eye; this is not updated for drift."""
+        w = self._world
+        return w.camera.project((w.eye.light_pos + w.offset + self._light_err)[None])[0]
 
     @property
     def time_s(self) -> float:

@@ -78,7 +78,7 @@ def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
     module = RetNavModule(cfg).eval()
     art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
     meta = read_sidecar(art)
-    assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640]}
+    assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640], "align": "none"}
     assert meta["inputs"]["image"] == ["n_goals", 3, 32, 32, 3]
     assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
     frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
@@ -102,6 +102,33 @@ def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
         load_predictor(art)
 
 
+def test_light_aligned_artifact_turns_its_views_and_its_answer_back(tmp_path) -> None:
+    from retnav.data.transforms import light_angle, to_view_frame
+    from retnav.model.export import export_model, load_predictor
+    from retnav.model.module import RetNavModule
+
+    cfg = ModelConfig(fusion="fovea", input_size=32, fovea_align="light")
+    module = RetNavModule(cfg).eval()
+    art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
+    pred = load_predictor(art, backend="onnx")
+    assert pred.needs_light
+    frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    goals = np.array([[320.0, 240.0], [100.5, 50.25]])
+    with pytest.raises(DataError, match="set_light_px"):
+        pred.predict(frame, goals)
+    light = np.array([600.0, 200.0])
+    pred.set_light_px(light)
+    d, sd = pred.predict(frame, goals)
+    a = light_angle(goals, light)
+    with torch.no_grad():
+        ref, _ = module.predict_mm(torch.from_numpy(fovea_views(frame, goals, 32, (1, 2, 4), a)),
+                                   torch.from_numpy(goals).float())
+    assert np.allclose(d, to_view_frame(ref.numpy(), a, inverse=True), atol=1e-4)
+    assert (sd > 0).all()
+    with pytest.raises(ConfigError, match="fovea_align"):
+        ModelConfig(fusion="early", fovea_align="light").validate()
+
+
 @pytest.fixture(scope="module", params=["open_sky", "intact"])
 def tiny_fovea_cache(request, tmp_path_factory):
     from retnav.data.cache import prepare_cache
@@ -113,7 +140,8 @@ def tiny_fovea_cache(request, tmp_path_factory):
                            "collect.trajectories_per_eye=3", "collect.workers=1",
                            "collect.progress=false", "collect.speed_mm_s=[3.0,5.0]",
                            "prepare.image_size=32", "prepare.progress=false",
-                           "prepare.input=fovea", "prepare.far_stride=2"])
+                           "prepare.input=fovea", "prepare.far_stride=2",
+                           "prepare.fovea_align=light"])
     collect(app.world_config(), app.collect, str(out), app.eye.seed)
     manifest = prepare_cache(str(out / kind), str(out / "cache"), app.prepare)
     return kind, out / "cache", manifest
@@ -123,13 +151,22 @@ def test_fovea_cache_layout(tiny_fovea_cache) -> None:
     from retnav.data.cache import load_cache
 
     kind, path, manifest = tiny_fovea_cache
-    assert manifest["input"] == {"kind": "fovea", "size": 32, "factors": [1, 2, 4]}
+    assert manifest["input"] == {"kind": "fovea", "size": 32, "factors": [1, 2, 4],
+                                 "align": "light"}
     cache = load_cache(str(path), input_spec=manifest["input"])
     imgs, d = cache.arrays["images"], cache.arrays["d"]
     assert imgs.shape[1:] == (3, 32, 32, 3)
     # far_stride=2 thinned the frames beyond 3 mm only.
     r = np.linalg.norm(d, axis=1)
     assert (r < 3.0).sum() > 0 and len(r) < sum(s["n_frames"] for s in manifest["sources"]) * 2
+    # the labels were binned in each view's frame; d stays in the robot frame
+    a = cache.arrays["angle"]
+    assert a.shape == (len(d),) and np.isfinite(a).all()
+    from retnav.data.transforms import to_view_frame
+
+    ok = cache.arrays["in_range"]
+    y = cache.spec.to_index(to_view_frame(d, a))[0]
+    assert np.array_equal(y[ok], cache.arrays["y"][ok])
     with pytest.raises(DataError, match="input"):
         load_cache(str(path), input_spec={"kind": "frame", "size": 32})
 
@@ -143,7 +180,8 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     kind, cache, _ = tiny_fovea_cache
     run = tmp_path / "run"
     app = load("train", [f"data.cache_dir={cache}", f"output_dir={run}", "model=resnet18_fovea",
-                         "model.input_size=32", "trainer.max_epochs=1",
+                         "model.input_size=32", "model.fovea_align=light",
+                         "trainer.max_epochs=1",
                          "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
                          "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
     s = train_export_evaluate(app)
@@ -151,6 +189,7 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     assert pred.fusion == "fovea"
     assert (run / "eval" / "errors.csv").is_file()
     frame = np.zeros((H, W, 3), np.uint8)
+    pred.set_light_px(np.array([600.0, 240.0]))
     d, _ = pred.predict(frame, np.array([[320.0, 240.0]]))
     assert d.shape == (1, 3) and np.isfinite(d).all()
     from retnav.nav.runner import run_protocol
