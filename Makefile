@@ -78,15 +78,17 @@ table1: $(STAMP)
 		$(if $(ARTIFACT),predictor=network predictor.path=$(ARTIFACT),predictor=oracle)
 
 # The headline: Table I driven by the CPU recipe's networks, each on its kind's held-out eye
-# (seed 100, light pipe outside the training range), 20 goals a row.
+# (seed 100, light pipe outside the training range), 20 goals a row. ROWS='[a,b]' runs only
+# those rows (default: every row of each kind).
 OS_ART ?= data/runs/cpu_small/artifact
 IN_ART ?= data/runs/cpu_small_intact/artifact
+ROWS_ARG = $(if $(ROWS),'protocol.rows=$(ROWS)')
 table1-network: $(STAMP)
 	$(VENV)/bin/retnav-navigate protocol=all predictor=network predictor.path=$(OS_ART) \
-		eye.seed=100 'eye.light.azimuth_deg=[45.0,55.0]' progress=false \
+		eye.seed=100 'eye.light.azimuth_deg=[45.0,55.0]' progress=false $(ROWS_ARG) \
 		output_dir=data/navigate/network_open_sky
 	$(VENV)/bin/retnav-navigate protocol=all predictor=network predictor.path=$(IN_ART) \
-		eye.seed=100 'eye.light.azimuth_deg=[225.0,235.0]' progress=false \
+		eye.seed=100 'eye.light.azimuth_deg=[225.0,235.0]' progress=false $(ROWS_ARG) \
 		output_dir=data/navigate/network_intact
 
 clean:

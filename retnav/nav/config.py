@@ -344,8 +344,11 @@ class SensorsConfig:
 
     Attributes:
         rcm_error_mm: [low, high] size (mm) of the RCM registration error, drawn per trial,
-            in a random horizontal direction (the paper registers the incision by placing the
-            tool tip there; [0, 0] = exact; of the order of 0.1-0.3 mm on a real eye).
+            in a random horizontal direction. The paper registers the incision by placing the
+            tool tip there, by eye under the microscope: the default, 0.1-0.3 mm, is of the
+            order of the tool's diameter and the port's size, and with the nominal sclera
+            stiffness it gives a controller that trusts the registration (the paper's) the
+            scleral forces the paper measured (docs/safety.md); [0, 0] = exact.
         velocity_blend: weight in [0, 1) of the held command's prediction against the
             encoder differences in the velocity estimate (:class:`VelocityEstimator`): the
             MPC's RCM constraint is sensitive to the angular velocity, and plain differences
@@ -359,7 +362,7 @@ class SensorsConfig:
             it with the tool or by its reflex in the image: of the order of 0.5 mm.
     """
 
-    rcm_error_mm: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    rcm_error_mm: list[float] = field(default_factory=lambda: [0.1, 0.3])
     velocity_blend: float = 0.9
     rcm_force_gain: float = 0.0
     light_error_mm: list[float] = field(default_factory=lambda: [0.2, 0.5])

@@ -282,22 +282,49 @@ class DriftConfig:
 
 @dataclass
 class ScleraConfig:
-    """The sclera at the incision as a spring-damper on the shaft's offset from the port.
+    """The sclera at the incision, the trocar, and the eye that turns under their load.
 
-    Stiffness 100 mN/mm puts the paper's figures in range: the 115 mN safe limit is a 1.15 mm
-    lateral displacement of the port, and a +-0.5 mm head drift compensated late gives tens of mN.
+    The port is a spring-damper on the shaft's offset from it (``stiffness_mN_per_mm``,
+    ``damping_mN_s_per_mm``): 100 mN/mm puts the paper's figures in range, since the 115 mN
+    safe limit is then a 1.15 mm lateral displacement of the port, and a registration error of
+    the RCM point of 0.1-0.3 mm (``sensors.rcm_error_mm``, the paper's registration by eye)
+    gives a controller that trusts it the paper's 12-22 mN (docs/safety.md).
+
+    The trocar's valve grips the shaft: sliding through it costs ``trocar_friction_mN`` plus
+    ``trocar_friction_coeff`` x the lateral force (Coulomb, smoothed over
+    ``friction_velocity_mm_s``). The tool's FBG reads only the lateral force, so the friction
+    is felt by the eye, not by the sensor.
+
+    The eye turns about its centre under the port's load (lateral force and friction) with
+    rotational stiffness ``eye_rot_stiffness_mN_mm_per_rad`` and time constant
+    ``eye_time_constant_s`` (0 = a rigid eye): the port gives way (the sclera's load falls)
+    and the retina under the tool moves. The default, 1e5 mN mm/rad, is an eye held in a
+    holder as in the paper's ex vivo set-up: 20 mN at the port (11 mm from the centre) turns it
+    by about 0.13 deg, which moves the retina at the pole by about 0.03 mm. These three are
+    stated assumptions, not measured values (no porcine figures were found; docs/safety.md).
     """
 
     stiffness_mN_per_mm: float = 100.0
     damping_mN_s_per_mm: float = 2.0
     noise_mN: float = 0.5
     safe_limit_mN: float = 115.0
+    trocar_friction_mN: float = 10.0
+    trocar_friction_coeff: float = 0.2
+    friction_velocity_mm_s: float = 0.2
+    eye_rot_stiffness_mN_mm_per_rad: float = 1.0e5
+    eye_time_constant_s: float = 0.1
 
     def validate(self, prefix: str = "sclera.") -> None:
         check.positive(f"{prefix}stiffness_mN_per_mm", self.stiffness_mN_per_mm, " mN/mm")
         check.nonneg(f"{prefix}damping_mN_s_per_mm", self.damping_mN_s_per_mm, " mN s/mm")
         check.nonneg(f"{prefix}noise_mN", self.noise_mN, " mN")
         check.positive(f"{prefix}safe_limit_mN", self.safe_limit_mN, " mN")
+        check.nonneg(f"{prefix}trocar_friction_mN", self.trocar_friction_mN, " mN")
+        check.number(f"{prefix}trocar_friction_coeff", self.trocar_friction_coeff, 0.0, 2.0)
+        check.positive(f"{prefix}friction_velocity_mm_s", self.friction_velocity_mm_s, " mm/s")
+        check.nonneg(f"{prefix}eye_rot_stiffness_mN_mm_per_rad",
+                     self.eye_rot_stiffness_mN_mm_per_rad, " mN mm/rad (0 = a rigid eye)")
+        check.nonneg(f"{prefix}eye_time_constant_s", self.eye_time_constant_s, " s")
 
 
 @dataclass

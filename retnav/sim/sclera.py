@@ -5,9 +5,15 @@ shaft, a line through the tip p with unit axis a, displaces the port by the perp
 offset e = (I - a a^T)(p_s - p) (zero when the remote-centre-of-motion constraint holds); the
 tissue pushes back with F = k e + c de/dt (mN), which the tool reports along its own x and y
 axes (R[:, 0], R[:, 1]) with sensor noise.
+
+The trocar's valve adds friction along the shaft (:meth:`Sclera.axial_friction`), which the
+lateral FBG does not read; the eye carries both loads and turns about its centre under them
+(:class:`EyeLoad`), so the port gives way and the retina moves.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -33,10 +39,32 @@ class Sclera:
         self.rng = rng
         self._last_e: np.ndarray | None = None
         self._last_t: float | None = None
+        self._last_s: tuple[float, float] | None = None  # (t s, insertion depth mm)
 
     def reset(self) -> None:
         self._last_e = None
         self._last_t = None
+        self._last_s = None
+
+    def axial_friction(self, t: np.ndarray, p: np.ndarray, axis: np.ndarray, p_s: np.ndarray,
+                       lateral_mN: np.ndarray) -> np.ndarray:
+        """The trocar's friction on the eye (n, 3) mN, robot frame, along a sub-step trace.
+
+        The shaft slides through the port at ds/dt, s = (p - p_s) . axis the insertion depth;
+        the valve drags the port along the sliding, (f0 + mu |F_lat|) tanh((ds/dt) / v0) along
+        +axis (into the eye while inserting). Args as :meth:`forces`; lateral_mN: (n, 3) the
+        lateral forces there (mN).
+        """
+        cfg = self.cfg
+        t = np.asarray(t, float)
+        s = np.sum((np.asarray(p, float) - p_s) * axis, axis=-1)
+        t0, s0 = (t[0] - 1.0, s[0]) if self._last_s is None else self._last_s  # at rest before
+        ds = np.diff(np.concatenate([[s0], s])) / np.maximum(np.diff(np.concatenate([[t0], t])),
+                                                             1e-9)
+        self._last_s = (float(t[-1]), float(s[-1]))
+        mag = cfg.trocar_friction_mN + cfg.trocar_friction_coeff * np.linalg.norm(lateral_mN,
+                                                                                 axis=-1)
+        return (mag * np.tanh(ds / cfg.friction_velocity_mm_s))[:, None] * axis
 
     def forces(self, t: np.ndarray, p: np.ndarray, axis: np.ndarray, p_s: np.ndarray) -> np.ndarray:
         """True force vectors (n, 3) mN in the robot frame along a sub-step trace.
@@ -58,3 +86,49 @@ class Sclera:
         """The tool's (Fx, Fy) reading (2,) mN of a true force (3,) mN, with noise."""
         f_tool = R.T @ force
         return f_tool[:2] + self.rng.normal(0.0, self.cfg.noise_mN, 2)
+
+
+class EyeLoad:
+    """The eye turning about its centre c under the load at the port, to first order.
+
+    The load on the eye at the port is the reaction to the sclera's force on the shaft plus
+    the trocar's friction, f (3,) mN; its torque (p_s - c) x f turns the eye toward
+    phi_eq = torque / K (rad, a small rotation vector), reached with time constant tau. A
+    small turn phi moves an eye point q by phi x (q - c): the port by ``port_shift`` and the
+    retina under the view by ``retina_shift`` (evaluated at the pole and applied to the
+    whole view: over the +-3 mm around the goal it differs by under 3/11 of itself).
+
+    Args:
+        cfg: the sclera (``eye_rot_stiffness_mN_mm_per_rad``, ``eye_time_constant_s``).
+        center, pole, incision: (3,) mm, eye frame: the centre, the retina's lowest point
+            and the port.
+    """
+
+    def __init__(self, cfg: ScleraConfig, center: np.ndarray, pole: np.ndarray,
+                 incision: np.ndarray) -> None:
+        self.k = float(cfg.eye_rot_stiffness_mN_mm_per_rad)
+        self.tau = float(cfg.eye_time_constant_s)
+        self.arm_port = np.asarray(incision, float) - center
+        self.arm_pole = np.asarray(pole, float) - center
+        self.phi = np.zeros(3)
+
+    def reset(self) -> None:
+        self.phi = np.zeros(3)
+
+    @property
+    def port_shift(self) -> np.ndarray:
+        """(3,) mm the port has moved by, robot frame (the eye frame is a translation)."""
+        return np.cross(self.phi, self.arm_port)
+
+    @property
+    def retina_shift(self) -> np.ndarray:
+        """(3,) mm the retina under the view has moved by, robot frame."""
+        return np.cross(self.phi, self.arm_pole)
+
+    def update(self, dt: float, load_mN: np.ndarray) -> None:
+        """Advance by ``dt`` s under the load (3,) mN on the eye at the port (robot frame)."""
+        if self.k <= 0.0:
+            return
+        target = np.cross(self.arm_port, np.asarray(load_mN, float)) / self.k
+        a = 1.0 if self.tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / self.tau)
+        self.phi = self.phi + a * (target - self.phi)

@@ -20,7 +20,7 @@ from retnav.sim.config import WorldConfig
 from retnav.sim.eye import Eye
 from retnav.sim.render import Renderer
 from retnav.sim.robot import Robot
-from retnav.sim.sclera import Sclera, rcm_offset
+from retnav.sim.sclera import EyeLoad, Sclera, rcm_offset
 from retnav.sim.stage import Stage
 
 
@@ -95,6 +95,8 @@ class World:
         r_robot, r_sclera, r_camera = (np.random.default_rng(s) for s in seeds.spawn(3))
         self.robot = Robot(cfg.robot, r_robot)
         self.sclera = Sclera(cfg.sclera, r_sclera)
+        pole = np.array([0.0, 0.0, float(self.eye.surface_z(np.zeros(1), np.zeros(1))[0])])
+        self.eye_load = EyeLoad(cfg.sclera, self.eye.center, pole, self.eye.incision)
         self.camera_rng = r_camera
         self.stage = Stage(cfg.drift)
         self.t = 0.0
@@ -105,13 +107,14 @@ class World:
 
     @property
     def offset(self) -> np.ndarray:
-        """Current stage offset (3,) mm, robot frame."""
-        return self.stage.offset(self.t)
+        """Where the eye's retina is now (3,) mm, robot frame: the stage's offset plus the
+        eye's turn under the port's load at the view (:class:`EyeLoad`)."""
+        return self.stage.offset(self.t) + self.eye_load.retina_shift
 
     @property
     def incision(self) -> np.ndarray:
         """True incision point p_s (3,) mm, robot frame, now."""
-        return self.eye.incision + self.offset
+        return self.eye.incision + self.stage.offset(self.t) + self.eye_load.port_shift
 
     @property
     def state(self) -> TipState:
@@ -188,6 +191,8 @@ class World:
     def reset(self, state: TipState | None = None, t: float = 0.0) -> None:
         """Place the tool (default: 3 mm above the view centre, on the RCM) and clear logs."""
         self.t = t
+        self._t_load: float | None = None
+        self.eye_load.reset()
         self.robot.reset(state if state is not None else self.rcm_state(self.default_tip()))
         self.sclera.reset()
         self.log = ContactLog()
@@ -214,9 +219,16 @@ class World:
         return self._account(trace.t, trace.p, trace.axis)
 
     def _account(self, ts: np.ndarray, p: np.ndarray, axis: np.ndarray) -> StepInfo:
-        offs = self.stage.offsets(ts)
-        p_s = self.eye.incision + offs
+        stage = self.stage.offsets(ts)
+        # The eye's turn is held over the period and updated from the period's mean load.
+        load = self.eye_load
+        offs = stage + load.retina_shift
+        p_s = self.eye.incision + stage + load.port_shift
         forces = self.sclera.forces(ts, p, axis, p_s)
+        friction = self.sclera.axial_friction(ts, p, axis, p_s, forces)
+        t0 = self._t_load if self._t_load is not None else float(ts[0])
+        load.update(float(ts[-1]) - t0, np.mean(friction - forces, axis=0))
+        self._t_load = float(ts[-1])
         clear = self.eye.clearance(p - offs)
         enc_p, enc_R = self.robot.encoders()
         info = StepInfo(

@@ -29,22 +29,26 @@ class FlowConfig:
             shadow, found in the image); 0 = off.
     """
 
+    # where: the paper's window around the goal
     roi_w: int = 300
     roi_h: int = 160
+    margin_px: int = 48
+    # the corners and their flow (the fast path)
     max_corners: int = 150
     quality: float = 0.005
     min_distance: int = 6
     block_size: int = 7
     win: int = 21
     levels: int = 3
+    # which flows are believed
     fb_max_px: float = 0.3
     inlier_px: float = 0.6
     min_points: int = 8
-    margin_px: int = 48
+    change_threshold: float = 12.0
+    # when the fast path jumps: the global re-acquisition
     max_step_px: float = 6.0
     reacquire_size: int = 384
     min_response: float = 0.08
-    change_threshold: float = 12.0
 
     def validate(self, prefix: str = "tracking.") -> None:
         for name in ("roi_w", "roi_h", "max_corners", "min_distance", "block_size", "win",

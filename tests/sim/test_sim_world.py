@@ -81,6 +81,8 @@ def test_world_reports_force_contact_and_clearance():
 def test_drift_moves_incision_and_creates_force():
     drift = DriftConfig(kind="custom", waypoints=[[0.1, 0.3, 0.0]], move_duration_s=[0.5, 0.5])
     w = make_world("open_sky", seed=2)
+    # a rigid eye: the port moves with the stage alone (the eye's turn: test_sim_sclera.py)
+    w.eye_load.k = 0.0
     w.stage = Stage(drift)
     place(w, 1.0)
     p_s0 = w.incision.copy()
