@@ -5,7 +5,9 @@
 * :class:`OpenSkyController` - the open-sky scheme: a straight-line approach until the tip is
   ``switch_distance_mm`` (2 mm) from the predicted goal, then ONE DDP trajectory, planned with
   the goal predicted at that moment and followed to its end with the DDP feedback gains but
-  without re-prediction.
+  without re-prediction. Where the chance constraint forbids the hover point itself (the
+  depth is too uncertain to be 99 % sure of it), the plan ends at the nearest point above it
+  that the constraint allows (:func:`lift_to_feasible`), instead of failing.
 
 Both expose the :class:`retnav.control.mpc.MPCController` interface (``reset``, ``step``) and
 return :class:`retnav.control.mpc.MPCCommand`.
@@ -30,6 +32,7 @@ from retnav.validate import positive
 
 __all__ = [
     "CONTROLLER_KINDS",
+    "lift_to_feasible",
     "NoChanceMPC",
     "OpenSkyConfig",
     "OpenSkyController",
@@ -37,6 +40,33 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+def lift_to_feasible(chance: ChanceConstraintLike, point: np.ndarray, margin_mm: float = 0.01,
+                     max_lift_mm: float = 3.0, tol_mm: float = 1e-3) -> tuple[np.ndarray, float]:
+    """The lowest point above ``point`` (3,) mm, robot frame, that the retina constraint
+    allows (g <= 0), plus ``margin_mm``; the point itself where it is allowed.
+
+    The constraint keeps the tip inside the eye with probability alpha, so it grows
+    downward; the boundary is found by bisection to ``tol_mm``. Returns (p + h e_z, h mm);
+    h = 0 where the point is allowed, and ``max_lift_mm`` where nothing below that is.
+    """
+    p = np.asarray(point, dtype=float)
+    up = np.array([0.0, 0.0, 1.0])
+
+    def ok(h: float) -> bool:
+        return float(np.asarray(chance.value((p + h * up)[None]))[0]) <= 0.0
+
+    if ok(0.0):
+        return p, 0.0
+    lo, hi = 0.0, max_lift_mm
+    if not ok(hi):
+        return p + hi * up, hi
+    while hi - lo > tol_mm:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    h = min(hi + margin_mm, max_lift_mm)
+    return p + h * up, h
 
 
 class NoChanceMPC(MPCController):
@@ -155,7 +185,13 @@ class OpenSkyController:
 
     def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
         cfg = self.config
-        prob = NavigationProblem(cfg, x, self._mpc.hover_point(goal), self._p_s, self._chance)
+        target = self._mpc.hover_point(goal)
+        if self._chance is not None:
+            target, lift = lift_to_feasible(self._chance, target)
+            if lift > 0.0:
+                log.debug("open-sky: the hover point lifted by %.3f mm to where the chance "
+                          "constraint allows it", lift)
+        prob = NavigationProblem(cfg, x, target, self._p_s, self._chance)
         res = self._mpc.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
         if (
             not res.ok

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 from control_scenarios import make_scenario
 
-from retnav.control.baselines import NoChanceMPC, OpenSkyConfig, OpenSkyController
-from retnav.control.constraints import rcm_error_mm
+from retnav.control.baselines import (
+    NoChanceMPC,
+    OpenSkyConfig,
+    OpenSkyController,
+    lift_to_feasible,
+)
+from retnav.control.constraints import EllipsoidLevelConstraint, rcm_error_mm
 from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.dynamics import TipDynamics, TipState
 from retnav.errors import ConfigError, ControlError
@@ -239,6 +244,34 @@ def test_open_sky_scheme() -> None:
     assert cmds[-1].status == "reached" and "completed" in cmds[-1].reason
     assert np.linalg.norm(x.p - (sc.goal + np.array([0, 0, 0.05]))) < 0.02
     assert worst_g < 0.0
+
+
+def test_lift_to_feasible_finds_the_lowest_allowed_point_above() -> None:
+    """A sphere of radius 10 mm about (0, 0, 10) shrunk to 9.7 mm (a constraint 0.3 mm
+    above the retina): a point on the retina is lifted to 0.3 mm, plus the margin."""
+    g = EllipsoidLevelConstraint(np.array([0.0, 0.0, 10.0]), np.eye(3) / 9.7)
+    p, h = lift_to_feasible(g, np.array([0.0, 0.0, 0.0]), margin_mm=0.01)
+    assert h == pytest.approx(0.31, abs=2e-3) and p[2] == pytest.approx(h)
+    assert g.value(p[None])[0] <= 0.0
+    inside = np.array([0.0, 0.0, 2.0])  # already allowed: unchanged
+    assert np.array_equal(lift_to_feasible(g, inside)[0], inside)
+    assert lift_to_feasible(g, np.array([0.0, 0.0, -50.0]), max_lift_mm=3.0)[1] == 3.0
+
+
+def test_open_sky_plans_to_the_lifted_goal_when_the_hover_point_is_forbidden() -> None:
+    """The chance constraint forbids the goal itself (a retina 0.3 mm higher than the goal
+    says): the scheme still completes its plan, at the constraint's edge, not a safe stop."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+    c = sc.chance  # the retina as a level set; shrunk about its centre by 0.3 mm at the goal
+    r = float(np.linalg.norm(sc.goal - c.center))
+    strict = EllipsoidLevelConstraint(c.center, c.L * (r / (r - 0.3)))
+    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0))
+    ctrl.reset(sc.x0, sc.goal, None, strict)
+    x, cmds, _, _ = _run(ctrl, sc, max_steps=900)
+    assert cmds[-1].status == "reached", cmds[-1].reason
+    assert np.max(strict.value(x.p[None])) <= 0.0
+    above = x.p[2] - sc.goal[2]
+    assert 0.2 < above < 0.6 and np.linalg.norm(x.p[:2] - sc.goal[:2]) < 0.02
 
 
 def test_the_funnel_raises_the_goal_with_the_xy_error() -> None:
