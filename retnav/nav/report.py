@@ -82,8 +82,13 @@ def _landing_figure(out: Path, app: Any, world: Any, goals: np.ndarray, results:
     _save(fig, out / "landing.png")
 
 
+#: The paper's scleral-force figure (Fig. 7): mean and the level no trial exceeded, mN.
+PAPER_FORCES_MN = {"force_mpc": (11.97, 30.0), "force_drift": (21.75, 60.0)}
+
+
 def _forces_figure(out: Path, app: Any, results: list[Any], traces: list[Any]) -> None:
-    """``forces.png``: the scleral force (mN) against time (s), with the safe limit."""
+    """``forces.png``: the scleral force (mN) against time (s), with the safe limit and, for
+    the paper's two force studies, the paper's measured mean and maximum beside it."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for r, tr in zip(results, traces, strict=True):
@@ -91,6 +96,10 @@ def _forces_figure(out: Path, app: Any, results: list[Any], traces: list[Any]) -
             ax.plot(tr.t, tr.force_mN, lw=1, label=f"trial {r.trial}")
     limit = float(app.sclera.safe_limit_mN)
     ax.axhline(limit, color="red", ls="--", lw=1.2, label=f"{limit:g} mN safe limit")
+    if app.protocol.name in PAPER_FORCES_MN:
+        mean, most = PAPER_FORCES_MN[app.protocol.name]
+        ax.axhline(mean, color="black", ls=":", lw=1.2, label=f"paper: mean {mean:g} mN")
+        ax.axhline(most, color="grey", ls="-.", lw=1.0, label=f"paper: all below {most:g} mN")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("scleral force (mN)")
     top = max([max(tr.force_mN) for tr in traces if tr.force_mN] + [1.0])
