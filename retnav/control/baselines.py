@@ -7,7 +7,8 @@
   the goal predicted at that moment and followed to its end with the DDP feedback gains but
   without re-prediction. Where the chance constraint forbids the hover point itself (the
   depth is too uncertain to be 99 % sure of it), the plan ends at the nearest point above it
-  that the constraint allows (:func:`lift_to_feasible`), instead of failing.
+  that the constraint allows (:func:`retnav.control.constraints.lift_to_feasible`), instead
+  of failing.
 
 Both expose the :class:`retnav.control.mpc.MPCController` interface (``reset``, ``step``) and
 return :class:`retnav.control.mpc.MPCCommand`.
@@ -23,7 +24,7 @@ from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
-from retnav.control.constraints import ChanceConstraintLike
+from retnav.control.constraints import ChanceConstraintLike, lift_to_feasible
 from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.control.problem import NavigationProblem, project_control
 from retnav.dynamics import TipDynamics, TipState, so3_log
@@ -32,7 +33,6 @@ from retnav.validate import positive
 
 __all__ = [
     "CONTROLLER_KINDS",
-    "lift_to_feasible",
     "NoChanceMPC",
     "OpenSkyConfig",
     "OpenSkyController",
@@ -40,33 +40,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-def lift_to_feasible(chance: ChanceConstraintLike, point: np.ndarray, margin_mm: float = 0.01,
-                     max_lift_mm: float = 3.0, tol_mm: float = 1e-3) -> tuple[np.ndarray, float]:
-    """The lowest point above ``point`` (3,) mm, robot frame, that the retina constraint
-    allows (g <= 0), plus ``margin_mm``; the point itself where it is allowed.
-
-    The constraint keeps the tip inside the eye with probability alpha, so it grows
-    downward; the boundary is found by bisection to ``tol_mm``. Returns (p + h e_z, h mm);
-    h = 0 where the point is allowed, and ``max_lift_mm`` where nothing below that is.
-    """
-    p = np.asarray(point, dtype=float)
-    up = np.array([0.0, 0.0, 1.0])
-
-    def ok(h: float) -> bool:
-        return float(np.asarray(chance.value((p + h * up)[None]))[0]) <= 0.0
-
-    if ok(0.0):
-        return p, 0.0
-    lo, hi = 0.0, max_lift_mm
-    if not ok(hi):
-        return p + hi * up, hi
-    while hi - lo > tol_mm:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
-    h = min(hi + margin_mm, max_lift_mm)
-    return p + h * up, h
 
 
 class NoChanceMPC(MPCController):

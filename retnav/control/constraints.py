@@ -22,6 +22,7 @@ from retnav.errors import ConfigError, GeometryError
 __all__ = [
     "ChanceConstraintLike",
     "EllipsoidLevelConstraint",
+    "lift_to_feasible",
     "rcm_residual",
     "rcm_jacobian",
     "rcm_error_mm",
@@ -142,3 +143,30 @@ def rcm_error_mm(P: np.ndarray, R: np.ndarray, p_s: np.ndarray) -> np.ndarray:
     d = p_s - P
     perp = d - np.sum(d * a, axis=1, keepdims=True) * a
     return np.linalg.norm(perp, axis=1)
+
+
+def lift_to_feasible(chance: ChanceConstraintLike, point: np.ndarray, margin_mm: float = 0.01,
+                     max_lift_mm: float = 3.0, tol_mm: float = 1e-3) -> tuple[np.ndarray, float]:
+    """The lowest point above ``point`` (3,) mm, robot frame, that the retina constraint
+    allows (g <= 0), plus ``margin_mm``; the point itself where it is allowed.
+
+    The constraint keeps the tip inside the eye with probability alpha, so it grows
+    downward; the boundary is found by bisection to ``tol_mm``. Returns (p + h e_z, h mm);
+    h = 0 where the point is allowed, and ``max_lift_mm`` where nothing below that is.
+    """
+    p = np.asarray(point, dtype=float)
+    up = np.array([0.0, 0.0, 1.0])
+
+    def ok(h: float) -> bool:
+        return float(np.asarray(chance.value((p + h * up)[None]))[0]) <= 0.0
+
+    if ok(0.0):
+        return p, 0.0
+    lo, hi = 0.0, max_lift_mm
+    if not ok(hi):
+        return p + hi * up, hi
+    while hi - lo > tol_mm:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    h = min(hi + margin_mm, max_lift_mm)
+    return p + h * up, h

@@ -133,6 +133,14 @@ def fovea_pyramid(frame: np.ndarray, factors: tuple[int, ...] | list[int] = FOVE
     return out
 
 
+def check_light_px(light_px: np.ndarray) -> np.ndarray:
+    """The light pipe's tip as (2,) float64 px; :class:`ConfigError` unless two finite."""
+    lp = np.asarray(light_px, np.float64).reshape(-1)
+    if lp.shape != (2,) or not np.isfinite(lp).all():
+        raise ConfigError("light_px", np.asarray(light_px).tolist(), "two finite pixels (u, v)")
+    return lp
+
+
 def light_angle(goal_px: np.ndarray, light_px: np.ndarray) -> np.ndarray:
     """The image direction in which the tip's shadow falls at each goal: the angle of
     goal - light, where the light pipe's tip projects to ``light_px``.
@@ -143,9 +151,7 @@ def light_angle(goal_px: np.ndarray, light_px: np.ndarray) -> np.ndarray:
         (N,) rad, atan2(dv, du) of goal - light (u right, v down).
     """
     g = _check_goals(goal_px)
-    lp = np.asarray(light_px, np.float64).reshape(-1)
-    if lp.shape != (2,) or not np.isfinite(lp).all():
-        raise ConfigError("light_px", np.asarray(light_px).tolist(), "two finite pixels (u, v)")
+    lp = check_light_px(light_px)
     return np.arctan2(g[:, 1] - lp[1], g[:, 0] - lp[0])
 
 

@@ -15,7 +15,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from retnav.data.bins import BinSpec
+from retnav.data.config import FOVEA_ALIGNS
 from retnav.data.transforms import (
+    check_light_px,
     fovea_pyramid,
     fovea_views,
     light_angle,
@@ -116,7 +118,7 @@ class NetworkPredictor:
                             "fovea.factors")
         self.frame_hw: tuple[int, ...] = tuple(int(v) for v in fov.get("frame_hw", ()))
         self.align = str(fov.get("align", "none"))
-        if self.align not in ("none", "light"):
+        if self.align not in FOVEA_ALIGNS:
             raise DataError(f"{meta.get('_sidecar_path', 'sidecar')}: fovea.align "
                             f"{self.align!r}; expected 'none' or 'light'")
         self.light_px: np.ndarray | None = None
@@ -129,11 +131,7 @@ class NetworkPredictor:
     def set_light_px(self, light_px: np.ndarray) -> None:
         """The light pipe's tip (2,) px (u right, v down) in the full-resolution frame, as a
         calibration gives it (``Sensors.light_px``); used by light-aligned artifacts."""
-        lp = np.asarray(light_px, np.float64).reshape(-1)
-        if lp.shape != (2,) or not np.isfinite(lp).all():
-            raise ConfigError("light_px", np.asarray(light_px).tolist(),
-                              "two finite pixels (u, v)")
-        self.light_px = lp
+        self.light_px = check_light_px(light_px)
 
     def predict_views(self, views: np.ndarray, goal_px: np.ndarray,
                       angle: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 from control_scenarios import make_scenario
 
-from retnav.control.baselines import (
-    NoChanceMPC,
-    OpenSkyConfig,
-    OpenSkyController,
-    lift_to_feasible,
-)
-from retnav.control.constraints import EllipsoidLevelConstraint, rcm_error_mm
+from retnav.control.baselines import NoChanceMPC, OpenSkyConfig, OpenSkyController
+from retnav.control.constraints import EllipsoidLevelConstraint, lift_to_feasible, rcm_error_mm
 from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.dynamics import TipDynamics, TipState
 from retnav.errors import ConfigError, ControlError

@@ -37,7 +37,7 @@ def _force(w: World) -> np.ndarray:
 def test_the_eye_turns_until_its_torque_balances_the_load() -> None:
     rigid, soft = _world(eye_rot_stiffness_mN_mm_per_rad=0.0), _world()
     for w in (rigid, soft):
-        _held_off_the_port(w)
+        miss = _held_off_the_port(w)
         for _ in range(45):  # 3 s = 30 time constants, at rest: friction 0
             info = w.step(np.zeros(6))
     k = rigid.cfg.sclera.stiffness_mN_per_mm
@@ -50,7 +50,6 @@ def test_the_eye_turns_until_its_torque_balances_the_load() -> None:
     assert np.allclose(K * load.phi, np.cross(load.arm_port, -_force(soft)), rtol=1e-3,
                        atol=1e-6)
     # Springs in series: with the port's compliance c across the miss, F = k e0 / (1 + k c).
-    miss = _held_off_the_port(_world())  # the direction only
     u = miss / np.linalg.norm(miss)
     c = (np.linalg.norm(load.arm_port) ** 2 - (load.arm_port @ u) ** 2) / K
     assert f_soft == pytest.approx(k * 0.2 / (1.0 + k * c), rel=0.03)
