@@ -34,12 +34,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from retnav.control.constraints import ChanceConstraintLike
+from retnav.control.constraints import ChanceConstraintLike, lift_to_feasible
 from retnav.control.ddp import DDPOptions, DDPResult, DDPSolver, shift_controls
 from retnav.control.problem import NavigationConfig, NavigationProblem, project_control
 from retnav.dynamics import TipState
 from retnav.errors import ConfigError, ControlError
-from retnav.validate import integer, nonneg, number, positive
+from retnav.validate import boolean, integer, nonneg, number, positive
 
 __all__ = ["MPCConfig", "MPCCommand", "MPCController", "zero_velocity_command"]
 
@@ -87,6 +87,12 @@ class MPCConfig(NavigationConfig):
             closes the port's offset from the shaft (:func:`recentring_translation`), instead
             of holding it still, so a moving or jumping eye does not drag the fixed shaft
             through the sclera; the zero-velocity hold otherwise.
+        lift_to_feasible: when the retina constraint forbids the hover point (a fit that puts
+            the retina higher than the goal prediction does), aim at the lowest point above
+            it that the constraint allows (:func:`retnav.control.constraints.lift_to_feasible`)
+            instead: a plan to a forbidden goal fails its line search period after period and
+            ends in a safe stop, while the lifted one settles on the constraint's boundary and
+            lets the stop rule (or the time-out) end the trial.
         ddp: solver options (the iteration limit and RCM tolerance come from the fields above).
 
     In ``retnav-navigate`` this is the ``controller`` config group; the control period and
@@ -114,6 +120,7 @@ class MPCConfig(NavigationConfig):
     funnel_height_mm: float = 0.6
     funnel_tolerance_mm: float = 0.0
     follow_eye_on_failure: bool = True
+    lift_to_feasible: bool = True
     ddp: DDPOptions = field(default_factory=DDPOptions)
 
     def __post_init__(self) -> None:
@@ -138,6 +145,9 @@ class MPCConfig(NavigationConfig):
             raise ConfigError("hover_direction", self.hover_direction, "a (3,) unit vector")
         for name in ("max_iter_cold", "max_iter_warm", "max_plan_failures"):
             integer(name, getattr(self, name), lo=1)
+        for name in ("use_loose_stop", "use_chance_constraint", "follow_eye_on_failure",
+                     "lift_to_feasible"):
+            boolean(name, getattr(self, name))
         if isinstance(self.ddp, dict):
             self.ddp = DDPOptions(**self.ddp)
         if not isinstance(self.ddp, DDPOptions):
@@ -253,6 +263,20 @@ class MPCController:
         return np.asarray(goal_p, dtype=float) + c.hover_offset_mm * np.asarray(
             c.hover_direction, dtype=float
         )
+
+    def plan_target(self, goal_p: np.ndarray) -> np.ndarray:
+        """(3,) mm, robot frame: the hover point of ``goal_p`` (3,) mm, lifted to the lowest
+        point the retina constraint allows when it forbids the hover point and
+        ``config.lift_to_feasible`` is set."""
+        target = self.hover_point(goal_p)
+        chance = self.problem.chance if self.problem is not None else None
+        if chance is None or not self.config.lift_to_feasible:
+            return target
+        lifted, h = lift_to_feasible(chance, target)
+        if h > 0.0:
+            log.debug("MPC: the hover point lifted by %.3f mm to where the retina constraint "
+                      "allows it", h)
+        return lifted
 
     def reset(
         self,
@@ -424,7 +448,7 @@ class MPCController:
         the last plan shifted by one period, or cold. Returns (result, solve wall time ms)."""
         cfg, prob = self.config, self.problem
         prob.set_initial_state(state)
-        prob.set_goal(self.hover_point(goal))
+        prob.set_goal(self.plan_target(goal))
         if p_s is not None and prob.p_s is not None:
             prob.set_rcm_point(p_s)
         t0 = time.perf_counter()

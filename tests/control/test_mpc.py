@@ -269,6 +269,31 @@ def test_open_sky_plans_to_the_lifted_goal_when_the_hover_point_is_forbidden() -
     assert 0.2 < above < 0.6 and np.linalg.norm(x.p[:2] - sc.goal[:2]) < 0.02
 
 
+def test_mpc_settles_on_the_constraint_edge_when_the_hover_point_is_forbidden() -> None:
+    """A fit that puts the retina 0.3 mm higher than the goal prediction: with the lift the
+    MPC comes to rest on the constraint's edge, 0.3 mm over the goal, never past it; without
+    it every plan to the forbidden hover point fails, and the trial ends in a safe stop."""
+    sc = make_scenario(start_offset=(0.5, -0.3, 3.0))
+    c = sc.chance
+    r = float(np.linalg.norm(sc.goal - c.center))
+    strict = EllipsoidLevelConstraint(c.center, c.L * (r / (r - 0.3)))
+    ctrl = MPCController(MPCConfig(use_loose_stop=False, max_duration_s=12.0))
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, strict)
+    x, cmds, _, _ = _run(ctrl, sc, max_steps=400)
+    assert cmds[-1].status == "timeout", cmds[-1].reason  # 0.3 mm up: the stop rule never holds
+    assert not any(c.status in ("holding", "safe_stop") for c in cmds)
+    assert np.max(strict.value(x.p[None])) <= 0.0
+    above = x.p[2] - sc.goal[2]
+    assert 0.29 < above < 0.36 and np.linalg.norm(x.p[:2] - sc.goal[:2]) < 0.02
+    assert np.linalg.norm(x.v) < 0.05  # at rest on the edge, not still descending
+
+    off = MPCController(MPCConfig(use_loose_stop=False, max_duration_s=12.0,
+                                  lift_to_feasible=False, max_plan_failures=20))
+    off.reset(sc.x0, sc.goal, sc.p_s, strict)
+    _, cmds, _, _ = _run(off, sc, max_steps=400)
+    assert cmds[-1].status == "safe_stop" and "solve failed" in cmds[-1].reason, cmds[-1].reason
+
+
 def test_the_funnel_raises_the_goal_with_the_xy_error() -> None:
     """Raise = min(height, slope * max(0, |d_xy| - tolerance)) along hover_direction."""
     sc = make_scenario(start_offset=(0.5, -0.3, 3.0))
