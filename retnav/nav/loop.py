@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -51,6 +52,8 @@ class LoopState:
     rcm_force_gain: float = 0.0                # sensors.rcm_force_gain (0: off)
     stiffness_mN_per_mm: float = 100.0         # the sclera's nominal stiffness
     rcm_correction: np.ndarray = field(default_factory=lambda: np.zeros(3))  # mm, from force
+    frame: np.ndarray | None = None            # the last period's image (H, W, 3) uint8
+    goal_px: np.ndarray | None = None          # the last period's goal pixel (2,)
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -92,9 +95,15 @@ def plane_px_to_mm(camera: Any, z_mm: float) -> Callable[[np.ndarray], np.ndarra
     return to_mm
 
 
-def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
-                 max_duration_s: float, need_frame: bool) -> Any:
-    """The control periods until the controller is done or the time is up.
+def last_command(periods: Iterator[Any]) -> Any:
+    """Run ``periods`` (:func:`control_periods`) to the end; its last command, or None."""
+    tail = deque(periods, maxlen=1)
+    return tail[0] if tail else None
+
+
+def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
+                    max_duration_s: float, need_frame: bool) -> Iterator[Any]:
+    """The control periods until the controller is done or the time is up, one at a time.
 
     Args:
         sensors: the only handle on the world.
@@ -102,12 +111,15 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
         frame: the first frame (H, W, 3) uint8; g_now: the goal pixel (2,) at the click.
         max_duration_s: the protocol's time limit (s).
         need_frame: render each period (the network, the tracker or a recorder looks).
-    Returns:
-        The last command (None if no period ran).
+    Yields:
+        Each period's command, after it went to the robot (the last one, ``done``, does not
+        move it); :func:`last_command` runs them all. A caller that stops iterating (the
+        console's stop) commands the robot itself meanwhile; iterated again, the loop goes on
+        from the state it then finds. ``loop.frame`` and ``loop.goal_px`` are the period's
+        image (H, W, 3) uint8 and goal pixel (2,) (tracked under drift).
     """
     cam = sensors.camera
     max_period = int(math.ceil(max_duration_s / sensors.period_s)) + 2
-    cmd = None
     height = 0.0
     sup = loop.supervisor
     t_pred = sensors.time_s
@@ -148,12 +160,14 @@ def control_loop(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now: np
             loop.reactions.append(sensors.time_s)
         if loop.record is not None and k % loop.record_every == 0:
             loop.record(frame, k, g_now, loop.belief_goal, cmd)
+        loop.frame, loop.goal_px = frame, g_now
         if cmd.done:
             loop.walls.append((time.perf_counter() - tw) * 1e3)
-            break
+            yield cmd
+            return
         sensors.command(cmd.u)
         loop.walls.append((time.perf_counter() - tw) * 1e3)
-    return cmd
+        yield cmd
 
 
 def _rcm_from_force(loop: LoopState, sensors: Sensors, st: Any, p_s: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
 from retnav.nav.faults import FaultInjector, FaultyController, FaultyPredictor, FaultySensors
-from retnav.nav.loop import LoopState, control_loop, plane_px_to_mm
+from retnav.nav.loop import LoopState, control_periods, last_command, plane_px_to_mm
 from retnav.nav.safety import Supervisor
 from retnav.nav.sensors import Sensors
 from retnav.runinfo import write_run_files
@@ -106,6 +107,23 @@ class TrialResult:
     fault_first_s: float = math.nan   # when it first hit, s (NaN: it never did)
     fault_reaction_s: float = math.nan  # from then to the loop's first reaction, s
     error: str = ""
+
+
+@dataclass
+class TrialRun:
+    """A trial between :meth:`Navigator.begin` and :meth:`Navigator.finish`: its result and
+    trace (filled at the finish), the loop's sensors and state, and ``periods``, the
+    iterator of its control periods (:func:`retnav.nav.loop.control_periods`)."""
+
+    res: TrialResult
+    trace: TrialTrace
+    sensors: Any
+    loop: LoopState
+    ctrl: Any
+    periods: Iterator[Any]
+    forces: list[float]
+    goal_eye: np.ndarray
+    injector: Any = None
 
 
 def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np.ndarray:
@@ -292,10 +310,19 @@ class Navigator:
                                 "(off the retina or outside the lens's view)")
         return pts[0]
 
-    def _start(self, trial: int, goal_px: np.ndarray, trace: TrialTrace) -> np.ndarray:
+    def _start(self, trial: int, goal_px: np.ndarray, trace: TrialTrace,
+               place: bool = True) -> np.ndarray:
         """Reset the stage and the world, place the tip at the protocol's start for the goal
-        pixel (2,) px. Returns the goal's retinal point (3,) mm in the eye frame."""
+        pixel (2,) px. Returns the goal's retinal point (3,) mm in the eye frame.
+
+        ``place=False`` (the console) leaves the world, the stage and the tip where they are
+        and clears only the world's contact and force log, so the trial starts from there."""
         pr, w = self.app.protocol, self.world
+        if not place:
+            goal_r = self._check_goal(goal_px)
+            w.clear_log()
+            trace.start_p = w.state.p.copy()
+            return goal_r - w.offset
         self._reset_stage(trial)
         w.reset(t=0.0)
         goal_r = self._check_goal(goal_px)
@@ -311,10 +338,22 @@ class Navigator:
              recorder: Any) -> None:
         """One trial: the setup (truth side), then the geometry step and the control loop
         through the sensor boundary, then the truth into ``res``."""
+        run = self.begin(trial, goal_px, res, trace, recorder)
+        self.finish(run, last_command(run.periods))
+
+    def begin(self, trial: int, goal_px: np.ndarray, res: TrialResult, trace: TrialTrace,
+              recorder: Any = None, place: bool = True, render: bool = False,
+              predictor: Any = None) -> TrialRun:
+        """Set a trial up to its first control period: the start (``place``, see
+        :meth:`_start`), the sensors, the geometry step and the controller.
+
+        ``render=True`` renders every period even for the oracle (a viewer looks);
+        ``predictor`` replaces the trial's predictor (a wrapper of it, e.g. the console's).
+        Iterate the returned run's ``periods``, then call :meth:`finish`."""
         from retnav.tracking.flow import GoalTracker
 
         app, pr, w = self.app, self.app.protocol, self.world
-        goal_eye = self._start(trial, goal_px, trace)
+        goal_eye = self._start(trial, goal_px, trace, place)
         forces: list[float] = []
 
         def score(info: Any) -> None:  # the truth, for the scorer only
@@ -334,7 +373,7 @@ class Navigator:
                                   light_rng=lrng)
         sensors = Sensors(w, **kw) if inj is None else FaultySensors(w, injector=inj, **kw)
         sensors.start()
-        predictor = self.predictor_for_trial(trial)
+        predictor = predictor if predictor is not None else self.predictor_for_trial(trial)
         if getattr(predictor, "needs_light", False):
             predictor.set_light_px(sensors.light_px())
         if inj is not None:
@@ -372,9 +411,16 @@ class Navigator:
         loop.belief_goal = st.p + d[0]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
-        need_frame = need_frame or (inj is not None and app.faults.kind in CAMERA_FAULTS)
-        cmd = control_loop(sensors, loop, frame, goal_px.copy(), pr.max_duration_s, need_frame)
-        self._measure(res, trace, loop, forces, cmd, goal_eye, ctrl.elapsed_s)
+        need_frame = need_frame or render or (inj is not None and app.faults.kind in CAMERA_FAULTS)
+        periods = control_periods(sensors, loop, frame, goal_px.copy(), pr.max_duration_s,
+                                  need_frame)
+        return TrialRun(res, trace, sensors, loop, ctrl, periods, forces, goal_eye, inj)
+
+    def finish(self, run: TrialRun, cmd: Any) -> None:
+        """Score a trial that :meth:`begin` set up, from the world's truth, after its last
+        period's command ``cmd`` (None when no period ran)."""
+        res, trace, loop, inj, app = run.res, run.trace, run.loop, run.injector, self.app
+        self._measure(res, trace, loop, run.forces, cmd, run.goal_eye, run.ctrl.elapsed_s)
         if inj is not None:
             res.fault = app.faults.kind
             if inj.first_s is not None:

@@ -197,6 +197,11 @@ class World:
         self.sclera.reset()
         self.log = ContactLog()
 
+    def clear_log(self) -> None:
+        """Start a new contact and force log, the world left as it is (the console's next
+        trial starts where the last one stopped)."""
+        self.log = ContactLog()
+
     def set_tip(self, p: np.ndarray, dt: float | None = None) -> StepInfo:
         """Kinematic move to tip p (3,) mm along the RCM over ``dt`` s (default one period).
 
