@@ -14,7 +14,7 @@ else
 CONSTRAINTS :=
 endif
 
-.PHONY: demo test test-all lint bench clean install cpu-recipe cpu-recipe-open-sky \
+.PHONY: demo test test-all lint bench clean install browser console cpu-recipe cpu-recipe-open-sky \
 	cpu-recipe-intact table1 table1-network
 
 install: $(STAMP)
@@ -35,6 +35,17 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -m ''
+
+# Debian's Chromium for the console's browser test (the test installs it too when missing).
+browser:
+	@test -x /usr/bin/chromium || { command -v apt-get >/dev/null && \
+		(DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null || \
+		 (apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null)); } || \
+		echo "warning: could not install chromium; the console's browser test will say so"
+
+# The surgeon's console on http://127.0.0.1:8765 (README); Ctrl-C to quit.
+console: $(STAMP)
+	$(VENV)/bin/retnav-console
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check retnav tests

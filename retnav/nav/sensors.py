@@ -192,6 +192,11 @@ class Sensors:
         noise = self._rng.normal(0.0, self._world.robot.cfg.encoder_noise_mm, 3)
         return self._world.incision + err + noise
 
+    def set_on_step(self, on_step: Callable[[StepInfo], None] | None) -> None:
+        """Replace the scorer's callback (None: none), e.g. when a trial is over but the
+        robot goes on holding through these sensors (the console)."""
+        self._on_step = on_step
+
     # --- the one command ----------------------------------------------------------------------
     def start(self) -> None:
         """At the trial's start (the robot at rest): take the first encoder reading."""
