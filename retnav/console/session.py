@@ -413,10 +413,12 @@ class ConsoleSession:
             extra.append(f"predictor={predictor}")
         if predictor_path is not None:
             extra.append(f"predictor.path={predictor_path}")
-        keep = [o for o in self._overrides
-                if not o.startswith(("eye.seed=", "predictor=", "predictor.path=", "eye="))]
-        if predictor_path is None and predictor != "oracle":
-            keep += [o for o in self._overrides if o.startswith("predictor.path=")]
+        replaced = [key for key, given in (("eye.seed=", seed), ("predictor=", predictor),
+                                           ("predictor.path=", predictor_path))
+                    if given is not None]
+        if predictor == "oracle":
+            replaced.append("predictor.path=")
+        keep = [o for o in self._overrides if not o.startswith(tuple(replaced) or ("\0",))]
         try:
             app = load_console([*keep, *extra])
         except RetnavError as exc:

@@ -107,6 +107,8 @@ def test_unknown_eye_kind_seed_and_artifact_are_refused(session, tmp_path: Path)
         st = wait_for(lambda: (x := session.latest()[2])["eye"]["kind"] == "open_sky" and x, 10,
                       "the open-sky eye")
         assert st["eye"]["seed"] == 3 and st["protocol"] == "open_sky_cc"
+        r = client.post("/api/configure", json={"predictor": "oracle"})  # the rest is kept
+        assert r.status_code == 200 and r.json()["seed"] == 3 and r.json()["eye"] == "open_sky"
 
 
 def test_frames_arrive_and_differ_and_the_static_folder_is_sealed(session) -> None:
