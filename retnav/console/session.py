@@ -425,8 +425,8 @@ class ConsoleSession:
             raise ConsoleRefused(str(exc)) from exc
         if self.run is not None:
             self._end_trial("stopped", "stopped by the user; the eye was changed")
-        self._overrides = [*keep, *[e for e in extra if not e.startswith("protocol=")]]
         self._build(app)
+        self._overrides = [*keep, *[e for e in extra if not e.startswith("protocol=")]]
         return {"ok": True, "eye": app.eye.kind, "seed": app.eye.seed,
                 "predictor": app.predictor.kind, "protocol": app.protocol.name}
 

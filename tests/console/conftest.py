@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture
 def session(tmp_path: Path) -> Iterator[ConsoleSession]:
     """A started session on the intact eye with the oracle, stepping in real time."""
-    app = load_console([f"output_dir={tmp_path / 'console'}", "geometry.n_boot=8"])
-    s = ConsoleSession(app)
+    overrides = [f"output_dir={tmp_path / 'console'}", "geometry.n_boot=8"]
+    s = ConsoleSession(load_console(overrides), overrides)
     s.start()
     yield s
     s.close()
