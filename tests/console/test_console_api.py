@@ -236,3 +236,35 @@ def test_the_foxglove_bridge_streams_frames_and_state(session) -> None:
         server.stop()
     assert b"\xff\xd8" in got["/camera/image/compressed"]  # the frame's JPEG
     assert json.loads(got["/console/state"])["phase"] == "idle"
+
+
+def test_a_viewer_that_never_reads_does_not_slow_the_world(tmp_path: Path) -> None:
+    """A WebSocket viewer with a tiny receive buffer that never reads: the server's sends to
+    it block, but the world still steps in real time and another viewer still gets frames."""
+    import base64
+    import time
+
+    import httpx
+
+    p = ConsoleProcess(tmp_path / "console")
+    try:
+        stuck = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        stuck.connect(("127.0.0.1", p.port))
+        key = base64.b64encode(b"retnav-slow-view").decode()
+        stuck.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{p.port}\r\nUpgrade: websocket\r\n"
+                       f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                       "Sec-WebSocket-Version: 13\r\n\r\n").encode())
+        assert b" 101 " in stuck.recv(1024)  # upgraded; from now on it reads nothing
+        time.sleep(1.0)  # its buffers fill within a few frames
+        t0, w0 = httpx.get(p.url + "api/state").json()["t"], time.monotonic()
+        seqs = []
+        while time.monotonic() - w0 < 3.0:
+            seqs.append(httpx.get(p.url + "api/state").json()["seq"])
+            time.sleep(0.1)
+        t1, w1 = httpx.get(p.url + "api/state").json()["t"], time.monotonic()
+        assert (t1 - t0) / (w1 - w0) > 0.8  # simulated seconds per wall second: real time
+        assert seqs[-1] - seqs[0] >= 30  # >= 10 new frames/s for the viewer that reads
+        stuck.close()
+    finally:
+        p.kill()
