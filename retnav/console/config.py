@@ -59,11 +59,12 @@ class ConsoleApp(NavigateApp):
     def validate(self) -> ConsoleApp:
         super().validate()
         try:
-            ipaddress.ip_address(self.host)
+            ok = self.host == "localhost" or ipaddress.ip_address(self.host).version == 4
         except ValueError:
-            if self.host != "localhost":
-                raise ConfigError("host", self.host, "an IP address such as 127.0.0.1 "
-                                  "(loopback, the default) or 0.0.0.0 (every interface)") from None
+            ok = False
+        if not ok:
+            raise ConfigError("host", self.host, "an IPv4 address such as 127.0.0.1 "
+                              "(loopback, the default) or 0.0.0.0 (every interface)")
         integer("port", self.port, 0, 65535)
         integer("foxglove_port", self.foxglove_port, 1, 65535)
         for name in ("foxglove", "realtime"):

@@ -27,6 +27,7 @@ import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from retnav.console.config import ConsoleApp, ConsoleRefused, register
 from retnav.console.session import ConsoleSession
@@ -38,9 +39,14 @@ STATIC_DIR = Path(__file__).resolve().parent / "static"
 POST_ACTIONS = ("click", "stop", "retract", "resume", "drift", "configure")
 
 
-def make_app(session: ConsoleSession) -> Any:
+def make_app(session: ConsoleSession, allowed_hosts: list[str] | None = None) -> Any:
     """The Starlette application over a started :class:`ConsoleSession` (closed when the
-    server shuts down)."""
+    server shuts down).
+
+    ``allowed_hosts``: the Host headers answered (the others get 400: a page on another site
+    that rebinds its name to 127.0.0.1 cannot drive the needle); None answers any. POSTs must
+    be ``application/json`` (a plain cross-site form cannot send that) and a WebSocket whose
+    Origin is another site is closed."""
     from starlette.applications import Starlette
     from starlette.concurrency import run_in_threadpool
     from starlette.requests import Request
@@ -64,6 +70,10 @@ def make_app(session: ConsoleSession) -> Any:
         if name not in POST_ACTIONS:
             return JSONResponse({"error": f"unknown action {name!r}: "
                                  + " | ".join(POST_ACTIONS)}, status_code=404)
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if ctype != "application/json":
+            return JSONResponse({"error": f"POST /api/{name} needs Content-Type: "
+                                 f"application/json, got {ctype or 'none'!r}"}, status_code=415)
         raw = await request.body()
         try:
             args = json.loads(raw) if raw.strip() else {}
@@ -76,12 +86,16 @@ def make_app(session: ConsoleSession) -> Any:
             if name == "stop":
                 out = session.stop()
             else:
-                out = await run_in_threadpool(session.request, name, **args)
+                out = await run_in_threadpool(session.request, name, args)
         except ConsoleRefused as exc:
             return JSONResponse({"error": str(exc)}, status_code=exc.status)
         return JSONResponse(out)
 
     async def stream(ws: WebSocket) -> None:
+        origin = ws.headers.get("origin")
+        if origin and urlsplit(origin).netloc != ws.headers.get("host"):
+            await ws.close(code=1008)  # another site's page: not a viewer of this console
+            return
         await ws.accept()
         last = -1
         try:
@@ -108,7 +122,13 @@ def make_app(session: ConsoleSession) -> Any:
         WebSocketRoute("/ws", stream),
         Mount("/static", StaticFiles(directory=str(STATIC_DIR)), name="static"),
     ]
-    return Starlette(routes=routes, lifespan=lifespan)
+    middleware = []
+    if allowed_hosts is not None:
+        from starlette.middleware import Middleware
+        from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+        middleware.append(Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts))
+    return Starlette(routes=routes, lifespan=lifespan, middleware=middleware)
 
 
 def free_port(host: str) -> int:
@@ -169,7 +189,8 @@ def serve(app: ConsoleApp, overrides: list[str]) -> None:
               flush=True)
     print(f"retnav console: http://{app.host}:{port}/  (Ctrl-C to quit)", flush=True)
     try:
-        uvicorn.run(make_app(session), host=app.host, port=port, log_level="warning",
+        hosts = ["127.0.0.1", "localhost"] if app.loopback else None
+        uvicorn.run(make_app(session, hosts), host=app.host, port=port, log_level="warning",
                     ws="websockets")
     finally:
         session.close()

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
+import re
 import threading
 import time
 from concurrent.futures import Future
@@ -47,6 +49,12 @@ PHASES = ("idle", "sampling", "fit", "navigating", "reached", "stopped", "safe_s
           "timeout", "failed", "retracting")
 #: Phases during which the loop owns the robot: a click is refused (stop first).
 BUSY = ("sampling", "fit", "navigating", "retracting")
+#: What a predictor_path from the page may look like (no Hydra syntax: , $ { } = ' ").
+PLAIN_PATH = re.compile(r"[A-Za-z0-9._/\-]+")
+#: The requests the worker answers (``stop`` is an event, not a request).
+REQUESTS = ("click", "retract", "resume", "drift", "configure")
+#: A click is taken only with the tip at rest: a new trial's sensors start from rest.
+REST_MM_S = 0.05
 #: Image pixels darker than this (mean of a 5 x 5 patch, 0-255) are outside the lens's view.
 DARK_DN = 12.0
 
@@ -107,7 +115,8 @@ class ConsoleSession:
         self._seq = 0
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
-        self.out = Path(app.output_dir)
+        self._base = Path(app.output_dir)
+        self._builds = 0
         self.results: list[TrialResult] = []
         self._build(app)
 
@@ -139,7 +148,11 @@ class ConsoleSession:
         self._last_goal: np.ndarray | None = None
         self._walls: list[float] = []
         self._series_t0 = w.t
+        # each world its own folder: nothing from an earlier run or eye is overwritten
+        self._builds += 1
+        self.out = self._base / f"{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}-{self._builds}"
         self.out.mkdir(parents=True, exist_ok=True)
+        self.results = []
         write_run_files(self.out, app)
         self._publish()
 
@@ -164,22 +177,31 @@ class ConsoleSession:
         """True while the worker thread runs."""
         return self._thread is not None and self._thread.is_alive()
 
-    def request(self, kind: str, timeout_s: float = 60.0, **args: Any) -> dict[str, Any]:
-        """Ask the worker for ``kind`` (click, retract, resume, drift, configure) and wait
-        for its answer (a dict for the page). Raises :class:`ConsoleRefused`."""
-        if kind not in ("click", "retract", "resume", "drift", "configure"):
-            raise ConsoleRefused(f"unknown request {kind!r}: click | retract | resume | drift "
-                                 "| configure", 404)
+    def request(self, kind: str, args: dict[str, Any] | None = None,
+                timeout_s: float = 60.0) -> dict[str, Any]:
+        """Ask the worker for ``kind`` (click, retract, resume, drift, configure) with the
+        arguments ``args`` and wait for its answer (a dict for the page). Raises
+        :class:`ConsoleRefused` (503 when the world is not running, 504 when it does not
+        answer within ``timeout_s``: the request is then dropped, never run late)."""
+        if kind not in REQUESTS:
+            raise ConsoleRefused(f"unknown request {kind!r}: " + " | ".join(REQUESTS), 404)
+        if not isinstance(args, dict | None):
+            raise ConsoleRefused(f"the arguments of {kind} must be a JSON object, got {args!r}")
         if not self.alive:
             raise ConsoleRefused("the console's world is not running", 503)
         fut: Future[dict[str, Any]] = Future()
-        self._cmds.put((kind, args, fut))
-        return fut.result(timeout_s)
+        self._cmds.put((kind, dict(args or {}), fut))
+        try:
+            return fut.result(timeout_s)
+        except TimeoutError:
+            fut.cancel()
+            raise ConsoleRefused(f"the console's world did not answer {kind} within "
+                                 f"{timeout_s} s", 504) from None
 
     def stop(self) -> dict[str, Any]:
         """Stop the needle: honoured at the start of the next control period (at most one
         period from now). Stopping when nothing moves is refused (409)."""
-        if self.phase not in ("navigating", "retracting"):
+        if self.phase not in BUSY:
             raise ConsoleRefused(f"nothing to stop: the console is {self.phase}", 409)
         self._stop_wall = time.perf_counter()
         self.stop_info = {"requested_t": float(self.nav.world.t), "applied_t": None,
@@ -199,9 +221,9 @@ class ConsoleSession:
         try:
             while not self._closing.is_set():
                 tw = time.perf_counter()
-                self._serve_requests()
-                if self._stop_event.is_set():
+                if self._stop_event.is_set():  # first: a stop never leaks into a new goal
                     self._apply_stop()
+                self._serve_requests()
                 self._period()
                 self._walls = (self._walls + [(time.perf_counter() - tw) * 1e3])[-30:]
                 self._publish()
@@ -219,7 +241,20 @@ class ConsoleSession:
             self._set_phase("failed", f"{type(exc).__name__}: {exc}")
         finally:
             if self.run is not None:
-                self._end_trial("stopped", "the console closed")
+                status = "failed" if self.error is not None else "stopped"
+                self._end_trial(status, "the console closed" if self.error is None
+                                else f"the world's thread failed: {self.error}")
+            self._refuse_pending()
+
+    def _refuse_pending(self) -> None:
+        """Answer every queued request: the world has stopped."""
+        while True:
+            try:
+                _, _, fut = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            if fut.set_running_or_notify_cancel():
+                fut.set_exception(ConsoleRefused("the console's world is not running", 503))
 
     def _serve_requests(self) -> None:
         while True:
@@ -227,6 +262,8 @@ class ConsoleSession:
                 kind, args, fut = self._cmds.get_nowait()
             except queue.Empty:
                 return
+            if not fut.set_running_or_notify_cancel():
+                continue  # its caller gave up (504): never run a request late
             try:
                 fut.set_result(getattr(self, f"_do_{kind}")(**args))
             except ConsoleRefused as exc:
@@ -235,11 +272,20 @@ class ConsoleSession:
                 fut.set_exception(ConsoleRefused(str(exc), 400))
             except TypeError as exc:
                 fut.set_exception(ConsoleRefused(f"bad arguments for {kind}: {exc}", 400))
+            except Exception as exc:  # e.g. Hydra's own errors on an override: refuse it
+                log.warning("console request %s %s refused: %s", kind, args, exc)
+                fut.set_exception(ConsoleRefused(f"{kind} refused: {type(exc).__name__}: "
+                                                 f"{exc}", 400))
 
     def _period(self) -> None:
         """One control period: the loop's, the retraction's, or a hold at rest."""
         if self.phase == "navigating" and self.run is not None:
-            cmd = next(self.run.periods, None)
+            try:
+                cmd = next(self.run.periods, None)
+            except RetnavError as exc:  # e.g. the tracked goal left the view: this trial fails
+                self.frame = self.sensors.frame()
+                self._end_trial("failed", f"{type(exc).__name__}: {exc}")
+                return
             self.cmd = cmd if cmd is not None else self.cmd
             self.frame = self.run.loop.frame if self.run.loop.frame is not None else self.frame
             if cmd is None or cmd.done:
@@ -298,6 +344,10 @@ class ConsoleSession:
                                  "(a click while navigating does not re-target)", 409)
         uv = np.array([float(u), float(v)])
         self._check_click(uv)
+        speed = float(np.linalg.norm(self.sensors.tip_state().v))
+        if speed > REST_MM_S:
+            raise ConsoleRefused(f"the tip is still moving ({speed:.2f} mm/s): click again once "
+                                 "it is at rest", 409)
         if self.run is not None:  # a stopped navigation: it ends here
             self._end_trial("stopped", "stopped by the user; a new goal was clicked")
         self._begin(uv)
@@ -310,12 +360,13 @@ class ConsoleSession:
         self.recorder = TrialRecorder(str(self.out / "recordings" / f"trial_{i:03d}.mcap"),
                                       app, i, uv)
         self.goal_px = uv
+        self._stop_event.clear()
         self.stop_info = {"requested_t": None, "applied_t": None, "latency_ms": None}
         probe = _PhaseProbe(self.nav.predictor_for_trial(i), self)
         try:
             self.run = self.nav.begin(i, uv, res, trace, self.recorder, place=False,
                                       render=True, predictor=probe)
-        except RetnavError:
+        except BaseException:
             self.recorder.writer.abort()
             self.recorder, self.run = None, None
             self._set_phase("idle", "the goal was refused")
@@ -355,7 +406,9 @@ class ConsoleSession:
         if self.run is not None:
             self._end_trial("stopped", "stopped by the user; then retracted")
         p, R = self.sensors.encoders()
-        self._retract = {"start": p.copy(), "axis": R[:, 2].copy()}
+        # it gives up (idle, says so) if the tip has not got there in twice the time it needs
+        limit = self.nav.world.t + 2.0 * self.app.retract_mm / self.app.retract_speed_mm_s + 1.0
+        self._retract = {"start": p.copy(), "axis": R[:, 2].copy(), "until_t": limit}
         self.phase, self.reason = "retracting", f"{self.app.retract_mm} mm along the shaft"
         return {"ok": True, "phase": self.phase}
 
@@ -373,6 +426,10 @@ class ConsoleSession:
         if left <= 0.005 and float(np.linalg.norm(st.v)) < 0.02:
             self._retract = None
             self.phase, self.reason = "idle", f"retracted {done:.2f} mm along the shaft"
+        elif self.nav.world.t > r["until_t"]:
+            self._retract = None
+            self.phase, self.reason = "idle", (f"retraction incomplete: {done:.2f} of "
+                                               f"{self.app.retract_mm} mm in the time allowed")
 
     def _do_drift(self, dx_mm: Any = None, dy_mm: Any = None) -> dict[str, Any]:
         """Move the eye (the head-drift stage: the patient, not the robot) by (dx, dy) mm,
@@ -412,6 +469,9 @@ class ConsoleSession:
                 raise ConsoleRefused(f"unknown predictor {predictor!r}: oracle | network")
             extra.append(f"predictor={predictor}")
         if predictor_path is not None:
+            if not isinstance(predictor_path, str) or not PLAIN_PATH.fullmatch(predictor_path):
+                raise ConsoleRefused(f"predictor_path must be a plain folder path (letters, "
+                                     f"digits, . _ - /), got {predictor_path!r}")
             extra.append(f"predictor.path={predictor_path}")
         replaced = [key for key, given in (("eye.seed=", seed), ("predictor=", predictor),
                                            ("predictor.path=", predictor_path))
@@ -440,7 +500,7 @@ class ConsoleSession:
 
         ok, buf = cv2.imencode(".jpg", cv2.cvtColor(self.frame, cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, int(self.app.jpeg_quality)])
-        state = self.state()
+        state = _plain(self.state())
         with self._lock:
             self._seq += 1
             state["seq"] = self._seq
@@ -492,12 +552,18 @@ class ConsoleSession:
             truth["last_goal_p"] = self._last_goal.tolist()  # where the last trial was scored
         s["truth"] = truth
         if self.results:
-            s["last_trial"] = {k: _plain(v) for k, v in asdict(self.results[-1]).items()}
+            s["last_trial"] = asdict(self.results[-1])
         return s
 
 
 def _plain(v: Any) -> Any:
-    """JSON-safe: NaN and inf become None."""
+    """JSON-safe, recursively: NaN and inf become None, numpy scalars Python numbers."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v

@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,7 +45,8 @@ def wait_for(cond, timeout_s: float, what: str, every_s: float = 0.05):
 
 
 class ConsoleProcess:
-    """``python -m retnav.console.server`` as a user starts it (Ctrl-C = SIGINT)."""
+    """``python -m retnav.console.server`` as a user starts it (Ctrl-C = SIGINT). A thread
+    drains its output all along (a full pipe would stall the server)."""
 
     def __init__(self, out_dir: Path, *overrides: str) -> None:
         self.port = free_port("127.0.0.1")
@@ -54,24 +56,21 @@ class ConsoleProcess:
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, env=env)
         self.lines: list[str] = []
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 120:
-            line = self.proc.stdout.readline()
-            if not line:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            self.lines.append(line)
-            m = re.search(r"http://([\d.]+):(\d+)/", line)
-            if m:
-                self.url = m.group(0)
-                break
-        else:
-            self.kill()
-            pytest.fail("retnav-console printed no URL within 120 s:\n" + "".join(self.lines))
-        if not hasattr(self, "url"):
-            pytest.fail("retnav-console exited:\n" + "".join(self.lines))
+        self._reader = threading.Thread(target=self._drain, daemon=True)
+        self._reader.start()
+
+        def url() -> str | None:
+            if self.proc.poll() is not None:
+                pytest.fail("retnav-console exited:\n" + "".join(self.lines))
+            m = re.search(r"http://[\d.]+:\d+/", "".join(self.lines))
+            return m.group(0) if m else None
+
+        self.url = wait_for(url, 120, "retnav-console to print its URL")
         self._wait_listening()
+
+    def _drain(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
 
     def _wait_listening(self) -> None:
         import httpx
@@ -85,16 +84,16 @@ class ConsoleProcess:
         wait_for(up, 60, "the console's server to answer")
 
     def interrupt(self, timeout_s: float = 20.0) -> int:
-        """Ctrl-C; the exit status, after the rest of its output is read."""
+        """Ctrl-C; the exit status, once its output is all read."""
         self.proc.send_signal(signal.SIGINT)
-        out, _ = self.proc.communicate(timeout=timeout_s)
-        self.lines.append(out)
-        return self.proc.returncode
+        rc = self.proc.wait(timeout=timeout_s)
+        self._reader.join(5)
+        return rc
 
     def kill(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
-            self.proc.communicate(timeout=10)
+            self.proc.wait(timeout=10)
 
 
 @pytest.fixture

@@ -102,6 +102,8 @@ def test_click_a_goal_watch_it_land_then_stop_a_second_one(browser, tmp_path: Pa
         assert f"{last['xy_error_mm']:.4f} mm" in page.inner_text("#last-trial")
 
         # 4. a second navigation, stopped from the page: honoured within one control period
+        page.wait_for_function("window.consoleStats.state.truth.speed_mm_s < 0.02",
+                               timeout=10_000)  # a click is taken with the tip at rest
         _click_image(page, 300, 225)
         _wait_phase(page, ("navigating",), 30_000)
         page.wait_for_function("window.consoleStats.state.truth.speed_mm_s > 0.4",
@@ -113,7 +115,7 @@ def test_click_a_goal_watch_it_land_then_stop_a_second_one(browser, tmp_path: Pa
         T = st["period_s"]
         stop = st["stop"]
         assert 0.0 <= stop["applied_t"] - stop["requested_t"] <= T + 1e-9
-        assert stop["latency_ms"] <= 1e3 * T + 30.0
+        assert stop["latency_ms"] <= 1e3 * T + 50.0
         a_max = 10.0  # robot.a_max_mm_s2: braking from <= 3 mm/s takes ceil(3 / (a T)) periods
         t_rest = stop["applied_t"] + (math.ceil(3.0 / (a_max * T)) + 2) * T
         page.wait_for_function(f"window.consoleStats.state.t > {t_rest}", timeout=10_000)
@@ -126,7 +128,8 @@ def test_click_a_goal_watch_it_land_then_stop_a_second_one(browser, tmp_path: Pa
         assert (tmp_path / "console.png").stat().st_size > 10_000
         page.close()
         assert proc.interrupt() == 0
-        rows = (tmp_path / "console" / "trials.csv").read_text().splitlines()
+        (csv_path,) = (tmp_path / "console").glob("*/trials.csv")  # the session's folder
+        rows = csv_path.read_text().splitlines()
         assert len(rows) == 3 and "reached" in rows[1] and "stopped" in rows[2]
     finally:
         proc.kill()

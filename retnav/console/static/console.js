@@ -88,17 +88,24 @@ function plot(canvas, key, lines, limit, unit) {
 
 function table(s) {
   const t = s.last_trial, body = $("last-trial").tBodies[0];
-  if (!t) { body.innerHTML = "<tr><td>none yet</td></tr>"; return; }
+  if (!t) { body.textContent = "none yet"; return; }
   const f = (v, d) => (v == null ? "—" : Number(v).toFixed(d));
   const rows = [["trial", t.trial], ["status", t.status], ["reason", t.reason],
     ["XY error (truth)", `${f(t.xy_error_mm, 4)} mm`],
     ["final clearance (truth)", `${f(t.final_clearance_mm, 3)} mm`],
     ["time", `${f(t.time_s, 2)} s`], ["max scleral force", `${f(t.max_scleral_force_mN, 1)} mN`],
     ["retina contact", t.hit ? "yes" : "no"]];
-  body.innerHTML = rows.map(([k, v]) => `<tr><td>${k}</td><td>${v}</td></tr>`).join("");
+  body.replaceChildren(...rows.map(([k, v]) => {  // text, never markup: reasons are strings
+    const tr = document.createElement("tr");
+    for (const x of [k, v]) { const td = document.createElement("td"); td.textContent = String(x); tr.appendChild(td); }
+    return tr;
+  }));
 }
 
 function show(s, bitmap) {
+  if (s.size && (view.width !== s.size[0] || view.height !== s.size[1])) {
+    view.width = s.size[0]; view.height = s.size[1];  // the camera's own size
+  }
   ctx.drawImage(bitmap, 0, 0, view.width, view.height);
   overlays(s);
   const ph = $("phase"); ph.textContent = s.phase.replace("_", " "); ph.className = `phase ${s.phase}`;
@@ -146,8 +153,10 @@ $("retract").onclick = () => post("retract");
 $("resume").onclick = () => post("resume");
 $("drift").onclick = () => post("drift");
 $("configure").onclick = () => {
-  const body = { eye: $("eye").value, seed: parseInt($("seed").value, 10) || 0,
-    predictor: $("predictor").value };
+  const now = window.consoleStats.state;
+  const body = { seed: parseInt($("seed").value, 10) || 0, predictor: $("predictor").value };
+  // the eye only when it changes: a new kind brings its own protocol
+  if (!now || now.eye.kind !== $("eye").value) body.eye = $("eye").value;
   if ($("predictor-path").value) body.predictor_path = $("predictor-path").value;
   post("configure", body).then((o) => o && say(`a fresh ${o.eye} eye, seed ${o.seed}`));
 };
