@@ -6,6 +6,9 @@
   <= 66 ms, one camera frame, so the loop could drive a real robot. The network is an
   exported ResNet-18 at the default input size; its weights do not change its cost, so an
   untrained one is exported for the measurement when no artifact is given.
+* ``control_loop_ms``: the same period less the simulated world's share (rendering the frame,
+  stepping the world at 1 kHz): the robot's own work per period, what a real camera and
+  robot would leave to the loop (prediction, tracking, planning, supervision).
 * ``realtime_factor_oracle``: simulated seconds per wall second of the same loop with the
   oracle (which needs no image, so nothing is rendered); goal >= 20.
 The network loop runs ``intact_no_cc`` (the untrained network's constant predictions would
@@ -14,7 +17,8 @@ geometry step's network batch is ``retnav-bench infer``'s ``geometry_batch_s``.
 Medians over periods; nothing is asserted.
 
 Row fields: ``benchmark`` ("navigate"), ``protocol``, ``n_goals``, ``oracle_period_wall_ms``
-and ``control_period_wall_ms`` (ms per period), ``control_period_ms`` (the simulated period,
+and ``control_period_wall_ms`` (ms per period), ``control_loop_ms`` (ms per period, the
+robot's share), ``control_period_ms`` (the simulated period,
 ms), ``realtime_factor_oracle`` (simulated s per wall s) with its goal, ``network`` (what ran),
 ``input_size`` (px).
 """
@@ -29,19 +33,21 @@ import numpy as np
 
 
 def _periods(app: Any, network: Any, n_goals: int) -> tuple[list[float], list[float]]:
+    """Per trial: (median period wall ms, median loop ms: the wall less the simulated
+    world's rendering and stepping)."""
     from retnav.nav.runner import Navigator, goal_grid
 
     nav = Navigator(app, network)
     w = nav.world
     goals = goal_grid(n_goals, (80.0, 60.0), np.array([w.camera.width / 2, w.camera.height / 2]))
-    walls, geo = [], []
+    walls, loops = [], []
     for i, g in enumerate(goals):
         r, _ = nav.run_trial(i, g)
         if r.status == "failed":
             raise RuntimeError(f"benchmark trial failed: {r.error}")
         walls.append(r.median_period_wall_ms)
-        geo.append(r.geometry_s)
-    return walls, geo
+        loops.append(r.median_loop_ms)
+    return walls, loops
 
 
 def run(small: bool = False, artifact: str | None = None) -> list[dict]:
@@ -80,8 +86,9 @@ def run(small: bool = False, artifact: str | None = None) -> list[dict]:
         net = load_predictor(path)
         nbase = [b for b in base if not b.startswith("protocol=")] + ["protocol=intact_no_cc"]
         app = load("navigate", [*nbase, "predictor=network", f"predictor.path={path}"])
-        n_walls, _ = _periods(app, net, n_goals)
+        n_walls, n_loops = _periods(app, net, n_goals)
     row["control_period_wall_ms"] = round(float(np.median(n_walls)), 2)
+    row["control_loop_ms"] = round(float(np.median(n_loops)), 2)
     row["goal_control_period_wall_ms"] = round(period_ms, 1)
     row["input_size"] = int(net.input_size)
     return [row]

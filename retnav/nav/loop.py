@@ -46,7 +46,10 @@ class LoopState:
     chance: Any = None                         # the retina constraint fitted at the click
     chance_shift: np.ndarray = field(default_factory=lambda: np.zeros(2))  # mm, applied
     solve_ms: list[float] = field(default_factory=list)   # ms per solve
-    walls: list[float] = field(default_factory=list)      # ms per period
+    walls: list[float] = field(default_factory=list)      # ms per period, all of it
+    # ms per period of the robot's own work: the walls less the simulated world's rendering
+    # and stepping and the recorder, which a real camera and robot do not cost the loop
+    loop_ms: list[float] = field(default_factory=list)
     belief_goal: np.ndarray | None = None                  # last goal estimate, robot frame
     reactions: list[float] = field(default_factory=list)   # s: a hold, retraction, rejection
     rcm_force_gain: float = 0.0                # sensors.rcm_force_gain (0: off)
@@ -125,8 +128,10 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
     t_pred = sensors.time_s
     for k in range(max_period):
         tw = time.perf_counter()
+        sim_s = 0.0  # the world's and the recorder's share of this period
         if k > 0 and need_frame:
             frame = sensors.frame()
+            sim_s += time.perf_counter() - tw
         # the image's own time stamp; the oracle rests on no image, which is never stale
         t_frame = sensors.frame_time_s if need_frame else sensors.time_s
         st = sensors.tip_state()
@@ -159,15 +164,27 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         if cmd.status in ("holding", "safe_stop") or cmd.reason.startswith("supervisor"):
             loop.reactions.append(sensors.time_s)
         if loop.record is not None and k % loop.record_every == 0:
+            tr = time.perf_counter()
             loop.record(frame, k, g_now, loop.belief_goal, cmd)
+            sim_s += time.perf_counter() - tr
         loop.frame, loop.goal_px = frame, g_now
         if cmd.done:
-            loop.walls.append((time.perf_counter() - tw) * 1e3)
+            _close_period(loop, tw, sim_s)
             yield cmd
             return
+        tc = time.perf_counter()
         sensors.command(cmd.u)
-        loop.walls.append((time.perf_counter() - tw) * 1e3)
+        sim_s += time.perf_counter() - tc
+        _close_period(loop, tw, sim_s)
         yield cmd
+
+
+def _close_period(loop: LoopState, t_start: float, sim_s: float) -> None:
+    """Log a period's wall time (ms) from ``t_start`` (perf_counter s), and its loop share:
+    less ``sim_s``, the seconds spent rendering, stepping the world and recording."""
+    wall = time.perf_counter() - t_start
+    loop.walls.append(wall * 1e3)
+    loop.loop_ms.append((wall - sim_s) * 1e3)
 
 
 def _rcm_from_force(loop: LoopState, sensors: Sensors, st: Any, p_s: np.ndarray) -> np.ndarray:

@@ -52,6 +52,7 @@ TRIAL_FIELDS = (
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
     "geometry_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
+    "median_loop_ms",
     "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
 
@@ -102,6 +103,7 @@ class TrialResult:
     mean_solve_ms: float = math.nan
     max_solve_ms: float = math.nan
     median_period_wall_ms: float = math.nan
+    median_loop_ms: float = math.nan
     max_penetration_mm: float = 0.0   # deepest below the retina's surface, mm (0: none)
     fault: str = "none"               # the injected fault (faults.kind)
     fault_first_s: float = math.nan   # when it first hit, s (NaN: it never did)
@@ -459,6 +461,7 @@ class Navigator:
             res.mean_solve_ms = float(np.mean(loop.solve_ms))
             res.max_solve_ms = float(np.max(loop.solve_ms))
         res.median_period_wall_ms = float(np.median(loop.walls)) if loop.walls else math.nan
+        res.median_loop_ms = float(np.median(loop.loop_ms)) if loop.loop_ms else math.nan
 
 
 class TrialRecorder:
@@ -530,6 +533,7 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
     done = [r for r in results if r.status != "failed"]
     reached = [r for r in done if r.reached]
     periods = [r.median_period_wall_ms for r in done]
+    loops = [r.median_loop_ms for r in done if math.isfinite(r.median_loop_ms)]
     paper = PAPER_TABLE_I.get(app.protocol.name)
     clear = [r.final_clearance_mm for r in done if math.isfinite(r.final_clearance_mm)]
     limit = float(app.sclera.safe_limit_mN)
@@ -563,6 +567,7 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "mean_geometry_s": _mean([r.geometry_s for r in done]),
         "mean_solve_ms": _mean([r.mean_solve_ms for r in done]),
         "median_period_wall_ms": float(np.median(periods)) if periods else None,
+        "median_loop_ms": float(np.median(loops)) if loops else None,
         "wall_s": round(wall_s, 2),
         "simulated_s": round(sim_s, 2),
         "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None,

@@ -14,7 +14,8 @@ def test_navigate_benchmark_small() -> None:
     (row,) = bench_navigate.run(small=True)
     assert set(row) >= {"benchmark", "protocol", "n_goals", "oracle_period_wall_ms",
                         "realtime_factor_oracle", "goal_realtime_factor_oracle",
-                        "control_period_wall_ms", "goal_control_period_wall_ms",
+                        "control_period_wall_ms", "control_loop_ms",
+                        "goal_control_period_wall_ms",
                         "control_period_ms", "network", "input_size"}
     assert (row["benchmark"], row["protocol"], row["n_goals"]) == ("navigate",
                                                                    "intact_mpc_300um", 1)
@@ -31,6 +32,8 @@ def test_navigate_benchmark_small() -> None:
     # the oracle loop renders nothing, so it is cheaper per period than the network loop
     assert row["oracle_period_wall_ms"] < row["control_period_wall_ms"]
     assert row["network"].startswith("untrained ResNet-18") and row["input_size"] == 128
+    # the loop's share excludes the world's rendering and stepping: positive, and smaller
+    assert 0.0 < row["control_loop_ms"] < row["control_period_wall_ms"]
 
 
 def test_safety_benchmark_small() -> None:
