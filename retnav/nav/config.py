@@ -355,7 +355,10 @@ class SensorsConfig:
             of the encoders' 0.2 mrad noise give 4 mrad/s.
         rcm_force_gain: per period, the fraction of the way the registered RCM point moves
             toward where the force reading puts the port (offset = force / nominal
-            stiffness, perpendicular to the shaft); 0 = off (the registration is trusted).
+            stiffness, perpendicular to the shaft). The default, 0.3, estimates the RCM
+            point online from the FBG reading (beyond the paper: on the demanding world it
+            takes force_mpc from 16 to 1.5 mN mean, docs/safety.md); 0 = the paper's
+            controller, which trusts its registration.
         light_error_mm: [low, high] size (mm) of the error of the light pipe's calibrated
             tip, drawn per trial in a random direction; read only by light-aligned networks
             (``Sensors.light_px``). The pipe's tip is located once per eye, e.g. by touching
@@ -364,7 +367,7 @@ class SensorsConfig:
 
     rcm_error_mm: list[float] = field(default_factory=lambda: [0.1, 0.3])
     velocity_blend: float = 0.9
-    rcm_force_gain: float = 0.0
+    rcm_force_gain: float = 0.3
     light_error_mm: list[float] = field(default_factory=lambda: [0.2, 0.5])
 
     def validate(self, prefix: str = "sensors.") -> None:
