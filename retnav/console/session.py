@@ -25,6 +25,7 @@ import queue
 import re
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future
 from dataclasses import asdict
 from pathlib import Path
@@ -146,7 +147,7 @@ class ConsoleSession:
         self._stop_wall = 0.0
         self._retract: dict[str, Any] | None = None
         self._last_goal: np.ndarray | None = None
-        self._walls: list[float] = []
+        self._walls: deque[float] = deque(maxlen=30)  # ms, the last periods
         self._series_t0 = w.t
         # each world its own folder: nothing from an earlier run or eye is overwritten
         self._builds += 1
@@ -216,7 +217,6 @@ class ConsoleSession:
 
     # ------------------------------------------------------------------ the worker
     def _work(self) -> None:
-        period = self.nav.period_s
         t0, k = time.perf_counter(), 0
         try:
             while not self._closing.is_set():
@@ -225,16 +225,15 @@ class ConsoleSession:
                     self._apply_stop()
                 self._serve_requests()
                 self._period()
-                self._walls = (self._walls + [(time.perf_counter() - tw) * 1e3])[-30:]
+                self._walls.append((time.perf_counter() - tw) * 1e3)
                 self._publish()
                 k += 1
                 if self.app.realtime:
                     lag = t0 + k * self.nav.period_s - time.perf_counter()
                     if lag > 0:
                         time.sleep(lag)
-                    elif lag < -period:  # behind by more than a period: do not burst
+                    elif lag < -self.nav.period_s:  # behind by over a period: do not burst
                         t0, k = time.perf_counter(), 0
-                period = self.nav.period_s
         except BaseException as exc:  # the page says so; the server stays up to show it
             self.error = exc
             log.exception("the console's world thread failed")

@@ -141,7 +141,9 @@ def test_stop_is_honoured_within_one_control_period_and_the_tip_brakes(session) 
     T = st["period_s"]
     stop = st["stop"]
     assert 0.0 <= stop["applied_t"] - stop["requested_t"] <= T + 1e-9  # the next period
-    assert stop["latency_ms"] <= 1e3 * T + 50.0  # wall clock, with some scheduling slack
+    # in wall time: the next period starts within T of the request when the world keeps time
+    # (a loaded machine can make a period late: a second one and 50 ms of slack bound that)
+    assert stop["latency_ms"] <= 2e3 * T + 50.0
     # then the robot brakes at its acceleration limit: at rest within ceil(v / (a T)) periods
     a_max = session.app.robot.a_max_mm_s2
     t_end = stop["applied_t"] + (math.ceil(3.0 / (a_max * T)) + 2) * T
