@@ -156,7 +156,12 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         d = loop.belief_goal - st.p
         height = max(-float(d[2]), 0.0)
         xy_px = float(np.hypot(*(cam.project(st.p[None])[0] - g_now)))
-        cmd = loop.ctrl.step(st, loop.belief_goal, float(np.linalg.norm(d)), xy_px, p_s)
+        if loop.tracker is not None and not loop.tracker.locked:
+            # The goal pixel is where the eye was: what it shows now is not the goal, and a
+            # stop rule met there (the tip over the wrong spot) must not end the trial.
+            cmd = _lock_lost_hold(sensors, st)
+        else:
+            cmd = loop.ctrl.step(st, loop.belief_goal, float(np.linalg.norm(d)), xy_px, p_s)
         if cmd.solve_ms:
             loop.solve_ms.append(cmd.solve_ms)
         if sup is not None and not cmd.done:
@@ -177,6 +182,17 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         sim_s += time.perf_counter() - tc
         _close_period(loop, tw, sim_s)
         yield cmd
+
+
+def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
+    """The period's command while the goal tracker has lost its lock: brake to rest at the
+    robot's limits, not done (the supervisor also holds, and safe-stops if it lasts)."""
+    from retnav.control.mpc import MPCCommand, zero_velocity_command
+
+    r = sensors.robot_cfg
+    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
+    return MPCCommand(u=u, done=False, status="holding",
+                      reason="holding: the goal tracker lost its lock")
 
 
 def _close_period(loop: LoopState, t_start: float, sim_s: float) -> None:

@@ -205,3 +205,46 @@ def test_the_force_reading_corrects_a_wrong_rcm_registration(tmp_path):
         means[gain] = res.mean_scleral_force_mN
     assert 12.0 < means[0.0] < 25.0
     assert means[0.3] < 0.25 * means[0.0]
+
+
+def test_no_stop_rule_is_met_while_the_goal_tracker_has_lost_its_lock():
+    """After a jump the tracker may lose the goal: its pixel then shows the retina under the
+    tip, so a stop rule met there would end the trial over the wrong spot. The loop holds
+    instead, without asking the controller, and asks again once the lock is back."""
+    from retnav.control.mpc import MPCCommand
+    from retnav.nav.loop import LoopState, control_periods
+    from retnav.sim.config import WorldConfig
+
+    w = World(WorldConfig())
+    sensors = Sensors(w)
+    sensors.start()
+
+    class Lost:  # a tracker that has lost its lock, then finds it again
+        locked = False
+        goal_px = np.array([320.0, 240.0])
+
+        def update(self, frame, mask):
+            pass
+
+        def displacement_mm(self):
+            return np.zeros(2)
+
+    class Reached:  # a controller whose stop rule always holds
+        calls = 0
+
+        def step(self, *args):
+            Reached.calls += 1
+            return MPCCommand(u=np.zeros(6), done=True, reason="reached", status="reached")
+
+    class Near:
+        def predict(self, frame, goal_px):
+            return np.array([[0.0, 0.0, -0.05]]), np.full((1, 3), 0.01)
+
+    tracker = Lost()
+    loop = LoopState(Near(), Reached(), tracker, w.incision.copy())
+    periods = control_periods(sensors, loop, sensors.frame(), tracker.goal_px.copy(), 5.0, True)
+    cmds = [next(periods) for _ in range(3)]
+    assert Reached.calls == 0
+    assert all(not c.done and c.status == "holding" and "lock" in c.reason for c in cmds)
+    tracker.locked = True
+    assert next(periods).status == "reached" and Reached.calls == 1
