@@ -26,6 +26,7 @@ import re
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from concurrent.futures import Future
 from dataclasses import asdict
 from pathlib import Path
@@ -245,22 +246,22 @@ class ConsoleSession:
                                 else f"the world's thread failed: {self.error}")
             self._refuse_pending()
 
-    def _refuse_pending(self) -> None:
-        """Answer every queued request: the world has stopped."""
+    def _queued(self) -> Iterator[tuple[str, dict[str, Any], Future[dict[str, Any]]]]:
+        """The requests queued now, taken off the queue one by one."""
         while True:
             try:
-                _, _, fut = self._cmds.get_nowait()
+                yield self._cmds.get_nowait()
             except queue.Empty:
                 return
+
+    def _refuse_pending(self) -> None:
+        """Answer every queued request: the world has stopped."""
+        for _, _, fut in self._queued():
             if fut.set_running_or_notify_cancel():
                 fut.set_exception(ConsoleRefused("the console's world is not running", 503))
 
     def _serve_requests(self) -> None:
-        while True:
-            try:
-                kind, args, fut = self._cmds.get_nowait()
-            except queue.Empty:
-                return
+        for kind, args, fut in self._queued():
             if not fut.set_running_or_notify_cancel():
                 continue  # its caller gave up (504): never run a request late
             try:
