@@ -47,6 +47,12 @@ function overlays(s) {
     ctx.stroke();
   }
   cross(s.goal_px, "#ff3b3b");
+  if (s.rcm_px && s.rcm_px[0] >= 0 && s.rcm_px[0] < view.width && s.rcm_px[1] >= 0 &&
+      s.rcm_px[1] < view.height) {  // the RCM estimate, when the incision is in view
+    const [u, v] = s.rcm_px; ctx.strokeStyle = "#ffffff"; ctx.lineWidth = 1.5; ctx.beginPath();
+    ctx.moveTo(u, v - 7); ctx.lineTo(u + 7, v); ctx.lineTo(u, v + 7); ctx.lineTo(u - 7, v);
+    ctx.closePath(); ctx.stroke();
+  }
   dot(s.tracked_goal_px, "#ff66ff", 9);
   dot(s.predicted_goal_px, "#ffd400", 5);
   dot(s.tip_px, "#00e5ff", 4);
@@ -55,6 +61,12 @@ function overlays(s) {
   const drift = s.truth ? s.truth.eye_offset_mm : null;
   ctx.fillText(`t ${s.t.toFixed(2)} s  ${s.phase}` +
     (drift ? `  eye moved ${drift[0].toFixed(2)}, ${drift[1].toFixed(2)} mm` : ""), 6, 15);
+  if (s.rcm_mm) {
+    ctx.fillStyle = "rgba(0,0,0,0.55)"; ctx.fillRect(0, 22, 300, 20); ctx.fillStyle = "#fff";
+    const r = s.rcm_mm, tr = s.tracked_drift_mm;
+    ctx.fillText(`RCM estimate ${r[0].toFixed(2)}, ${r[1].toFixed(2)}, ${r[2].toFixed(2)} mm` +
+      (tr ? `  tracked ${tr[0].toFixed(2)}, ${tr[1].toFixed(2)}` : ""), 6, 36);
+  }
 }
 
 function plot(canvas, key, lines, limit, unit) {
