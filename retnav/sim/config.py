@@ -203,6 +203,11 @@ class CameraConfig:
     noise_std: float = 1.5
     exposure: float = 1.3
     noise_bank: int = 12
+    # A background built for an eye offset is reused, resampled, for offsets within this
+    # (mm, each axis) of it, as the eye turns under load or drifts: 0.05 mm matches a rebuild
+    # to < 1 DN mean (p99 <= 8 DN, the sensor noise 1.5) and halves a drifting period's
+    # rendering; 0 = rebuilt for every new offset (retnav/sim/render.py).
+    background_reuse_mm: float = 0.05
 
     def validate(self, prefix: str = "camera.") -> None:
         for name in ("width", "height"):
@@ -213,6 +218,8 @@ class CameraConfig:
         check.number(f"{prefix}noise_std", self.noise_std, 0.0, 30.0, unit=" DN")
         check.number(f"{prefix}exposure", self.exposure, 0.1, 4.0)
         check.integer(f"{prefix}noise_bank", self.noise_bank, 1, 64)
+        check.number(f"{prefix}background_reuse_mm", self.background_reuse_mm, 0.0, 0.2,
+                     unit=" mm (0 = rebuild for every offset)")
 
 
 @dataclass

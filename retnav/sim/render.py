@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -120,6 +121,26 @@ class Background:
         self.image_flat = self.image.reshape(-1, 3)
         self.shadow_gain_flat = self.shadow_gain.reshape(-1, 3)
         self.optics_offset_flat = self.optics_offset.reshape(-1, 3)
+        self._jac: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def shift_jacobian(self, camera: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """d u'/d delta for a move of the eye by delta along x, y, z: three (H, W, 2) float32
+        px/mm fields, u'(delta) = project(q - delta) (computed once, by central differences
+        of 0.01 mm), with the pixel grid (``grid_u``, ``grid_v``)."""
+        if self._jac is None:
+            h = 0.01
+            q = self.q.astype(np.float64)
+            out = []
+            for k in range(3):
+                e = np.zeros(3)
+                e[k] = h
+                out.append(((camera.project(q - e) - camera.project(q + e)) / (2 * h))
+                           .astype(np.float32))
+            self._jac = (out[0], out[1], out[2])
+            H, W = self.q.shape[:2]
+            u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+            self.grid_u, self.grid_v = u, v
+        return self._jac
 
 
 class Renderer:
@@ -132,12 +153,17 @@ class Renderer:
         needle_radius_mm: float = 0.05,
         bevel_length_mm: float = 0.25,
         cache_size: int = 8,
+        reuse_mm: float = 0.0,
     ) -> None:
         self.eye, self.camera = eye, camera
         self.radius = needle_radius_mm
         self.bevel = bevel_length_mm
         self.cache_size = cache_size
+        self.reuse_mm = float(reuse_mm)
         self._cache: OrderedDict[tuple, Background] = OrderedDict()
+        # Backgrounds built in full, with their offsets: the sources a moved one is made from
+        # (never a moved one, so that resampling does not compound).
+        self._sources: OrderedDict[tuple, tuple[np.ndarray, Background]] = OrderedDict()
         self._direct = self._direct_fraction()
         rng = np.random.default_rng(np.random.SeedSequence([eye.cfg.seed, 0xF10A7]))
         self._floaters = self._draw_floaters(rng)
@@ -192,11 +218,56 @@ class Renderer:
         if bg is not None:
             self._cache.move_to_end(key)
             return bg
-        bg = self._build_background(offset, key[1])
+        src = self._nearest_source(offset, key[1])
+        if src is not None:
+            bg = self._moved_background(src[1], offset - src[0])
+        else:
+            bg = self._build_background(offset, key[1])
+            self._sources[key] = (offset.copy(), bg)
+            if len(self._sources) > self.cache_size:
+                self._sources.popitem(last=False)
         self._cache[key] = bg
         if len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)
         return bg
+
+    def _nearest_source(self, offset: np.ndarray, minutes: float
+                        ) -> tuple[np.ndarray, Background] | None:
+        """The fully built background nearest ``offset`` (3,) mm at ``minutes``, if within
+        ``reuse_mm`` on every axis (None when reuse is off or none is near)."""
+        if self.reuse_mm <= 0.0:
+            return None
+        best, best_d = None, self.reuse_mm
+        for (_, m), (off, bg) in self._sources.items():
+            d = float(np.max(np.abs(offset - off)))
+            if m == minutes and d <= best_d:
+                best, best_d = (off, bg), d
+        return best
+
+    def _moved_background(self, src: Background, delta: np.ndarray) -> Background:
+        """``src`` for the eye moved on by ``delta`` (3,) mm, robot frame, without a rebuild.
+
+        The rays are fixed, so pixel u now sees what the source saw where the point q(u) -
+        delta projects: u' = project(q(u) - delta), to first order in delta (exact for a
+        translation up to the retina's curvature over delta: ~1e-4 mm at 0.05 mm). The
+        source's image, shadow gain and retinal points are resampled there (bicubic for the
+        images, bilinear for the points, which then move by delta); the optics' vignette and
+        haze stay with the camera."""
+        cam = self.camera
+        J = src.shift_jacobian(cam)
+        d = np.asarray(delta, np.float32)
+        mx = J[0][..., 0] * d[0] + J[1][..., 0] * d[1] + J[2][..., 0] * d[2] + src.grid_u
+        my = J[0][..., 1] * d[0] + J[1][..., 1] * d[1] + J[2][..., 1] * d[2] + src.grid_v
+
+        def at(a: np.ndarray, how: int) -> np.ndarray:
+            return cv2.remap(a, mx, my, how, borderMode=cv2.BORDER_REPLICATE)
+
+        q = at(src.q, cv2.INTER_LINEAR) + d
+        image = np.clip(at(src.image, cv2.INTER_CUBIC), 0.0, 1.0)
+        image_u8 = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        gain = at(src.shadow_gain, cv2.INTER_CUBIC)
+        return Background(q, image, image_u8, gain, src.optics_scale, src.optics_offset,
+                          src.blur_px)
 
     def _build_background(self, offset: np.ndarray, minutes: float) -> Background:
         eye, cam = self.eye, self.camera

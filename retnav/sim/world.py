@@ -89,7 +89,8 @@ class World:
         self.cfg = cfg
         self.camera = Camera(cfg.camera, cfg.eye.optics)
         self.renderer = Renderer(
-            self.eye, self.camera, cfg.robot.needle_radius_mm, cfg.robot.bevel_length_mm
+            self.eye, self.camera, cfg.robot.needle_radius_mm, cfg.robot.bevel_length_mm,
+            reuse_mm=cfg.camera.background_reuse_mm,
         )
         seeds = np.random.SeedSequence([cfg.eye.seed, cfg.drift.seed, 0x30B07])
         r_robot, r_sclera, r_camera = (np.random.default_rng(s) for s in seeds.spawn(3))

@@ -132,3 +132,33 @@ def test_opencv_model_matches_projection():
     rays = w.camera.pixel_rays(ours)
     d = pts - w.camera.center
     assert np.allclose(rays, d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["open_sky", "intact"])
+def test_a_reused_background_matches_a_rebuilt_one(kind):
+    """camera.background_reuse_mm: a background resampled for an eye moved by up to 0.05 mm
+    matches the one rebuilt for that offset (the intact eye's distortion included: its
+    shift varies by 20 % over the view), and only full builds are ever resampled."""
+    w = make_world(kind, seed=2, background_reuse_mm=0.05)
+    r = w.renderer
+    src = r.background(np.zeros(3))
+    delta = np.array([0.04, -0.03, 0.002])
+    moved = r.background(delta)
+    assert moved is not src and len(r._sources) == 1  # resampled, not rebuilt
+    exact = make_world(kind, seed=2, background_reuse_mm=0.0).renderer.background(delta)
+    d = np.abs(moved.image_u8.astype(int) - exact.image_u8.astype(int))[20:-20, 20:-20]
+    assert d.mean() < 1.0 and np.percentile(d, 99) <= 8  # DN; the sensor noise is 1.5
+    np.testing.assert_allclose(moved.q[20:-20, 20:-20], exact.q[20:-20, 20:-20], atol=1e-3)
+    # further than the reuse distance from every full build: rebuilt, and a source itself
+    far = r.background(np.array([0.2, 0.0, 0.0]))
+    assert len(r._sources) == 2 and r._sources[next(reversed(r._sources))][1] is far
+    # never from a resampled one (no compounding): resampled backgrounds are no sources,
+    # and a step near `src` is made from it, not built again
+    assert all(bg is not moved for _, bg in r._sources.values())
+    r.background(np.array([-0.02, 0.01, 0.0]))
+    assert len(r._sources) == 2
+    # off (0): every new offset is a full build
+    w0 = make_world(kind, seed=2, background_reuse_mm=0.0)
+    w0.renderer.background(np.zeros(3))
+    w0.renderer.background(np.array([0.001, 0.0, 0.0]))
+    assert len(w0.renderer._sources) == 2
