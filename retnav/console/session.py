@@ -128,8 +128,7 @@ class ConsoleSession:
         centre, at rest; idle."""
         nav = Navigator(app)  # first: a refused artifact leaves the session as it was
         self.app, self.nav = app, nav
-        w = nav.world
-        w.reset(t=0.0)
+        w = nav.world  # fresh: reset at construction
         cam = w.camera
         centre = np.array([cam.width / 2.0, cam.height / 2.0])
         pts, ok = w.retina_at_pixels(centre[None])  # set-up, as the runner places the tool

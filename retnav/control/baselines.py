@@ -24,7 +24,7 @@ from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
-from retnav.control.constraints import ChanceConstraintLike, lift_to_feasible
+from retnav.control.constraints import ChanceConstraintLike
 from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.control.problem import NavigationProblem, project_control
 from retnav.dynamics import TipDynamics, TipState, so3_log
@@ -158,12 +158,7 @@ class OpenSkyController:
 
     def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
         cfg = self.config
-        target = self._mpc.hover_point(goal)
-        if self._chance is not None:
-            target, lift = lift_to_feasible(self._chance, target)
-            if lift > 0.0:
-                log.debug("open-sky: the hover point lifted by %.3f mm to where the chance "
-                          "constraint allows it", lift)
+        target = self._mpc.plan_target(goal, self._chance)  # the MPC's lift, one policy
         prob = NavigationProblem(cfg, x, target, self._p_s, self._chance)
         res = self._mpc.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
         if (

@@ -264,12 +264,15 @@ class MPCController:
             c.hover_direction, dtype=float
         )
 
-    def plan_target(self, goal_p: np.ndarray) -> np.ndarray:
+    def plan_target(self, goal_p: np.ndarray,
+                    chance: ChanceConstraintLike | None = None) -> np.ndarray:
         """(3,) mm, robot frame: the hover point of ``goal_p`` (3,) mm, lifted to the lowest
         point the retina constraint allows when it forbids the hover point and
-        ``config.lift_to_feasible`` is set."""
+        ``config.lift_to_feasible`` is set. ``chance``: the constraint (default: the current
+        problem's)."""
         target = self.hover_point(goal_p)
-        chance = self.problem.chance if self.problem is not None else None
+        if chance is None and self.problem is not None:
+            chance = self.problem.chance
         if chance is None or not self.config.lift_to_feasible:
             return target
         lifted, h = lift_to_feasible(chance, target)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from retnav.control.mpc import MPCCommand, zero_velocity_command
 from retnav.errors import GeometryError
 from retnav.nav.sensors import Sensors
 
@@ -187,8 +188,6 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
 def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
     """The period's command while the goal tracker has lost its lock: brake to rest at the
     robot's limits, not done (the supervisor also holds, and safe-stops if it lasts)."""
-    from retnav.control.mpc import MPCCommand, zero_velocity_command
-
     r = sensors.robot_cfg
     u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
     return MPCCommand(u=u, done=False, status="holding",
