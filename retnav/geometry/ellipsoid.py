@@ -595,6 +595,9 @@ def _prior_terms(prior_center: np.ndarray, prior_radius: float) -> tuple[np.ndar
     return theta_p, d2
 
 
+_ROWDOT = {2: "ni,ni->n", 3: "bni,bni->bn"}  # row-wise dot products of (N, 3) or (B, N, 3)
+
+
 def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
     """Radial distances from points to the surfaces of ``theta``, and their Jacobian.
 
@@ -613,9 +616,12 @@ def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray,
     L[..., TRIL_I, TRIL_J] = theta[..., 3:]
     E = P - theta[..., None, :3]
     W = E @ L  # rows w^T = e^T L, i.e. w = L^T e
+    # Explicit subscripts: einsum's "..." parsing costs as much as the arithmetic of a
+    # single 200-point fit, which is refined in a loop.
+    rowdot = _ROWDOT.get(E.ndim, "...i,...i->...")
     # A singular candidate L gives F = 0: keep it finite so the step is simply rejected.
-    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum("...i,...i->...", W, W), 1e-300))
-    n = np.sqrt(np.einsum("...i,...i->...", E, E))
+    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum(rowdot, W, W), 1e-300))
+    n = np.sqrt(np.einsum(rowdot, E, E))
     r = n - n * inv_s
     if not jac:
         return r, None
@@ -623,7 +629,7 @@ def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray,
     J = np.empty(r.shape + (9,))
     # d r / d c = -(1 - 1/s) e / |e| - |e| / s^3 L L^T e;  d r / d S_m = |e| / s^3 e_i w_j.
     np.multiply(((inv_s - 1.0) / np.maximum(n, 1e-300))[..., None], E, out=J[..., :3])
-    J[..., :3] -= k[..., None] * (W @ np.swapaxes(L, -1, -2))
+    J[..., :3] -= k[..., None] * (W @ L.mT)
     np.multiply(k[..., None] * E[..., TRIL_I], W[..., TRIL_J], out=J[..., 3:])
     return r, J
 
@@ -723,7 +729,7 @@ class _One:
 
     @staticmethod
     def dot(a: np.ndarray, b: np.ndarray) -> float:
-        return a @ b
+        return float(a @ b)  # a Python float: the bookkeeping then runs on Python scalars
 
     @staticmethod
     def vecmat(v: np.ndarray, M: np.ndarray) -> np.ndarray:
@@ -777,8 +783,8 @@ class _MAPProblem:
             step (9,) or (B, 9) in parameter units, and the predicted decrease, float or (B,).
         """
         ops = self.ops
-        Jw = J * self.w[..., None]
-        H = np.swapaxes(Jw, -1, -2) @ J  # (..., 9, 9), C-contiguous
+        Jw = J * self.w[..., :, None]
+        H = Jw.mT @ J  # (..., 9, 9), C-contiguous (mT: the batch transpose)
         g = ops.vecmat(r, Jw)  # (..., 9), half the cost's gradient
         diag = H.reshape(H.shape[:-2] + (81,))[..., ::10]  # a view of the diagonal(s)
         if self.theta_p is not None:
