@@ -54,11 +54,10 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all
 
-# The CPU recipe (README): per eye kind, record 40 eyes x 30 trajectories (the light pipe's
-# pose drawn per eye: many eyes generalise better than many trajectories of few) plus one
-# held-out eye whose light pipe sits outside the training range, build the light-aligned
-# fovea cache with cross-goal samples, train the fovea network for 55 min, export and
-# evaluate.
+# The CPU recipe (README): per eye kind, record 12 eyes x 100 trajectories (light pipe pose
+# drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
+# build the light-aligned fovea cache with cross-goal samples, train the fovea network for
+# 55 min, export and evaluate.
 # `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
 REC := data/cpu_small/rec
 PREP := prepare.input=fovea prepare.image_size=64 'prepare.fovea_factors=[1,2,4,8]' \
@@ -66,8 +65,8 @@ PREP := prepare.input=fovea prepare.image_size=64 'prepare.fovea_factors=[1,2,4,
 cpu-recipe: cpu-recipe-open-sky cpu-recipe-intact
 
 cpu-recipe-open-sky: $(STAMP)
-	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=40 \
-		collect.trajectories_per_eye=30 output_dir=$(REC)
+	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=12 \
+		collect.trajectories_per_eye=100 output_dir=$(REC)
 	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[45.0,55.0]' output_dir=$(REC)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/open_sky \
@@ -75,8 +74,8 @@ cpu-recipe-open-sky: $(STAMP)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small
 
 cpu-recipe-intact: $(STAMP)
-	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=40 \
-		collect.trajectories_per_eye=30 output_dir=$(REC)
+	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=12 \
+		collect.trajectories_per_eye=100 output_dir=$(REC)
 	$(VENV)/bin/retnav-collect eye=intact eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[225.0,235.0]' output_dir=$(REC)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/intact \
