@@ -595,9 +595,6 @@ def _prior_terms(prior_center: np.ndarray, prior_radius: float) -> tuple[np.ndar
     return theta_p, d2
 
 
-_ROWDOT = {2: "ni,ni->n", 3: "bni,bni->bn"}  # row-wise dot products of (N, 3) or (B, N, 3)
-
-
 def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
     """Radial distances from points to the surfaces of ``theta``, and their Jacobian.
 
@@ -616,12 +613,9 @@ def _residuals(theta: np.ndarray, P: np.ndarray, jac: bool) -> tuple[np.ndarray,
     L[..., TRIL_I, TRIL_J] = theta[..., 3:]
     E = P - theta[..., None, :3]
     W = E @ L  # rows w^T = e^T L, i.e. w = L^T e
-    # Explicit subscripts: einsum's "..." parsing costs as much as the arithmetic of a
-    # single 200-point fit, which is refined in a loop.
-    rowdot = _ROWDOT.get(E.ndim, "...i,...i->...")
     # A singular candidate L gives F = 0: keep it finite so the step is simply rejected.
-    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum(rowdot, W, W), 1e-300))
-    n = np.sqrt(np.einsum(rowdot, E, E))
+    inv_s = 1.0 / np.sqrt(np.maximum(np.einsum("...i,...i->...", W, W), 1e-300))
+    n = np.sqrt(np.einsum("...i,...i->...", E, E))
     r = n - n * inv_s
     if not jac:
         return r, None
@@ -783,7 +777,7 @@ class _MAPProblem:
             step (9,) or (B, 9) in parameter units, and the predicted decrease, float or (B,).
         """
         ops = self.ops
-        Jw = J * self.w[..., :, None]
+        Jw = J * self.w[..., None]
         H = Jw.mT @ J  # (..., 9, 9), C-contiguous (mT: the batch transpose)
         g = ops.vecmat(r, Jw)  # (..., 9), half the cost's gradient
         diag = H.reshape(H.shape[:-2] + (81,))[..., ::10]  # a view of the diagonal(s)
