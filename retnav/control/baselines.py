@@ -25,7 +25,6 @@ from dataclasses import fields as dataclass_fields
 import numpy as np
 
 from retnav.control.constraints import ChanceConstraintLike
-from retnav.control.ddp import DDPResult
 from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.control.problem import NavigationProblem, project_control
 from retnav.dynamics import TipDynamics, TipState, so3_log
@@ -76,10 +75,6 @@ class OpenSkyConfig(MPCConfig):
                 self.approach_speed_mm_s,
                 f"at most v_max_mm_s ({self.v_max_mm_s})",
             )
-
-
-#: Initial Levenberg-Marquardt damping of the open-sky plan's second try (the first: 1e-9).
-_RETRY_REG_INIT = 1e-2
 
 
 class OpenSkyController:
@@ -165,19 +160,12 @@ class OpenSkyController:
         cfg = self.config
         target = self._mpc.plan_target(goal, self._chance)  # the MPC's lift, one policy
         prob = NavigationProblem(cfg, x, target, self._p_s, self._chance)
-
-        def bad(r: DDPResult) -> bool:
-            ev = r.evaluation
-            return (not r.ok or ev.eq_max > cfg.max_rcm_violation_mm
-                    or ev.ineq_max > cfg.max_ineq_violation)
-
         res = self._mpc.solver.solve(prob, None, max_iter=cfg.max_iter_cold)
-        if bad(res):
-            # There is one plan and no next period to re-plan in: a cold solve that lost its
-            # line search (rare, from some start states) is solved again with more damping.
-            res = self._mpc.solver.solve(prob, None, max_iter=cfg.max_iter_cold,
-                                         reg_init=_RETRY_REG_INIT)
-        if bad(res):
+        if (
+            not res.ok
+            or res.evaluation.eq_max > cfg.max_rcm_violation_mm
+            or (res.evaluation.ineq_max > cfg.max_ineq_violation)
+        ):
             return self._finish(
                 x,
                 "safe_stop",

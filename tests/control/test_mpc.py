@@ -368,37 +368,3 @@ def test_recentring_translation_follows_a_horizontal_jump_of_the_eye_exactly() -
     np.testing.assert_allclose(t, j, atol=1e-12)
     np.testing.assert_allclose(rcm_offset((p + t)[None], a[None], port + j), 0.0, atol=1e-12)
     np.testing.assert_allclose(recentring_translation(p, a, port), 0.0, atol=1e-12)
-
-
-def test_open_sky_plan_is_solved_again_with_more_damping_when_the_first_solve_fails() -> None:
-    """The open-sky scheme has one plan: a cold solve that loses its line search is solved
-    again from the same start with more Levenberg-Marquardt damping, and the run reaches;
-    if the second solve fails too, the trial ends in a safe stop, before any motion."""
-    from retnav.control.ddp import DDPResult
-
-    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
-    calls = []
-
-    def run_with(failures: int):
-        ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0))
-        ctrl.reset(sc.x0, sc.goal, None, sc.chance)
-        solve = ctrl._mpc.solver.solve
-
-        def flaky(prob, us_init, max_iter=None, reg_init=None):
-            res = solve(prob, us_init, max_iter=max_iter, reg_init=reg_init)
-            calls.append(reg_init)
-            if len(calls) <= failures:
-                return DDPResult(res.xs, res.us, res.k, res.K, res.evaluation, 0, False,
-                                 "line_search_failed", res.solve_ms, [])
-            return res
-
-        ctrl._mpc.solver.solve = flaky
-        return _run(ctrl, sc, max_steps=900)
-
-    _, cmds, _, _ = run_with(1)
-    assert calls[:2] == [None, 1e-2]  # the second try, with the retry damping
-    assert cmds[-1].status == "reached", cmds[-1].reason
-    calls.clear()
-    _, cmds, _, _ = run_with(2)
-    assert calls == [None, 1e-2] and cmds[-1].status == "safe_stop"
-    assert "line_search_failed" in cmds[-1].reason
