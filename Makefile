@@ -48,7 +48,7 @@ console: $(STAMP)
 	$(VENV)/bin/retnav-console
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check retnav tests
+	$(VENV)/bin/ruff check retnav tests notebooks
 	$(VENV)/bin/lint-imports --no-cache
 
 bench: $(STAMP)
