@@ -534,13 +534,9 @@ class ConsoleSession:
                 s["tracked_goal_px"] = np.asarray(loop.goal_px, float).tolist()
             if loop.tracker is not None:
                 s["tracked_drift_mm"] = np.asarray(loop.tracker.displacement_mm()).tolist()
-            if loop.p_s0 is not None:  # the loop's RCM estimate: registered, tracked, refined
-                rcm = np.asarray(loop.p_s0, float) + loop.rcm_correction
-                if loop.tracker is not None:
-                    d = np.asarray(loop.tracker.displacement_mm(), float)
-                    rcm = rcm + np.array([d[0], d[1], 0.0])
-                s["rcm_mm"] = rcm.tolist()
-                s["rcm_px"] = proj(rcm[None])[0].tolist()
+            if loop.p_s is not None:  # the loop's RCM estimate: registered, tracked, refined
+                s["rcm_mm"] = loop.p_s.tolist()
+                s["rcm_px"] = proj(loop.p_s[None])[0].tolist()
             plan = getattr(self.cmd, "plan", None)
             if plan is not None and self.phase == "navigating":
                 s["plan_px"] = proj(np.asarray(plan))[::2].round(1).tolist()

@@ -58,6 +58,9 @@ class LoopState:
     rcm_correction: np.ndarray = field(default_factory=lambda: np.zeros(3))  # mm, from force
     frame: np.ndarray | None = None            # the last period's image (H, W, 3) uint8
     goal_px: np.ndarray | None = None          # the last period's goal pixel (2,)
+    # the last period's RCM estimate (3,) mm, robot frame: registered, moved with the tracked
+    # eye and refined from the force reading (None without an RCM)
+    p_s: np.ndarray | None = None
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -145,6 +148,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
             p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
             _move_retina(loop, disp)
         p_s = _rcm_from_force(loop, sensors, st, p_s)
+        loop.p_s = None if p_s is None else np.asarray(p_s, float)
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
             raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
         goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)

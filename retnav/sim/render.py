@@ -122,6 +122,8 @@ class Background:
         self.shadow_gain_flat = self.shadow_gain.reshape(-1, 3)
         self.optics_offset_flat = self.optics_offset.reshape(-1, 3)
         self._jac: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.grid_u: np.ndarray | None = None  # (H, W) float32 pixel grid, with the Jacobian
+        self.grid_v: np.ndarray | None = None
 
     def shift_jacobian(self, camera: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """d u'/d delta for a move of the eye by delta along x, y, z: three (H, W, 2) float32
