@@ -53,16 +53,19 @@ def _median_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> float:
 def _eager_predictor(module: RetNavModule) -> NetworkPredictor:
     graph = NavigationGraph(module.net).eval()
 
-    def run(image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, ...]:
+    def run(image: np.ndarray, goal_px: np.ndarray, light: np.ndarray | None = None
+            ) -> tuple[np.ndarray, ...]:
         with torch.inference_mode():
-            out = graph(torch.from_numpy(image), torch.from_numpy(goal_px))
+            out = graph(torch.from_numpy(image), torch.from_numpy(goal_px),
+                        None if light is None else torch.from_numpy(light))
         return tuple(o.numpy() for o in out)
 
     cfg = module.cfg
     meta = {"input_size": cfg.input_size, "bin_spec": cfg.bin_spec().to_dict(),
             "fusion": cfg.fusion, "fovea": {"factors": list(cfg.fovea_factors),
                                             "frame_hw": list(cfg.frame_hw),
-                                            "align": cfg.fovea_align}}
+                                            "align": cfg.fovea_align,
+                                            "light_cond": cfg.light_cond}}
     return NetworkPredictor(run, meta, max_batch=256)
 
 

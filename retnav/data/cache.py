@@ -15,6 +15,9 @@ Layout of a cache folder (memory-mappable ``.npy`` arrays plus a manifest)::
     angle.npy     (N,) float32 rad, light-aligned fovea only: each sample's view turn
                   (:func:`retnav.data.transforms.light_angle`); ``y`` and ``in_range`` are
                   then of d turned into the view frame, ``d`` stays in the robot frame
+    light.npy     (N, 3) float32, light-aligned fovea only: the light pipe relative to the
+                  sample's tip (:func:`retnav.data.transforms.light_geometry`), the input of
+                  networks with ``model.light_cond``
     manifest.json schema version, bin spec, image size, sources and their SHA-256, counts
 
 It is written to ``<dir>.tmp`` and renamed when complete. Loading checks the manifest against
@@ -43,6 +46,7 @@ from retnav.data.mcap_io import iter_recordings, read_recording
 from retnav.data.transforms import (
     fovea_views,
     light_angle,
+    light_geometry,
     resize_frame,
     scale_goal_px,
     to_view_frame,
@@ -51,8 +55,20 @@ from retnav.errors import DataError
 
 CACHE_SCHEMA_VERSION = 1
 ARRAYS = ("images", "goal_px", "d", "y", "in_range", "traj_id", "eye_id", "clearance")
-#: Arrays only some caches hold (light-aligned fovea: ``angle``).
-OPTIONAL_ARRAYS = ("angle",)
+#: Arrays only some caches hold (light-aligned fovea: ``angle`` and ``light``).
+OPTIONAL_ARRAYS = ("angle", "light")
+
+
+def light_mm_from_metadata(meta: dict[str, Any], source: str = "recording") -> np.ndarray:
+    """The light pipe's tip (3,) mm, robot frame, from a recording's "eye" metadata."""
+    try:
+        light = np.asarray(json.loads(meta["eye"]["light_mm"]), np.float64).reshape(-1)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{source}: no light pipe in its metadata ({exc}); record it again "
+                        "with retnav-collect") from exc
+    if light.shape != (3,) or not np.isfinite(light).all():
+        raise DataError(f"{source}: eye.light_mm is {light.tolist()}; expected 3 finite mm")
+    return light
 
 
 def light_px_from_metadata(meta: dict[str, Any], source: str = "recording") -> np.ndarray:
@@ -170,7 +186,8 @@ def _allocate(tmp: str, n: int, cfg: PrepareConfig) -> dict[str, np.ndarray]:
         "traj_id": np.zeros(n, np.int64),
         "eye_id": np.zeros(n, np.int64),
         "clearance": np.zeros(n, np.float32),
-        **({"angle": np.zeros(n, np.float32)} if cfg.fovea_align == "light" else {}),
+        **({"angle": np.zeros(n, np.float32), "light": np.zeros((n, 3), np.float32)}
+           if cfg.fovea_align == "light" else {}),
     }
 
 
@@ -222,6 +239,7 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
     arr["clearance"][sl] = [rec.states[i]["clearance_mm"] for i in keep]
     if angle is not None:
         arr["angle"][sl] = angle
+        arr["light"][sl] = light_geometry(labels[1][keep], light_mm_from_metadata(meta, p))
     source = {
         "path": os.path.abspath(p),
         "sha256": sha256_file(p),
@@ -414,6 +432,8 @@ def load_cache(path: str, *, image_size: int | None = None, bins: BinSpec | None
     aligned = cache_input(manifest).get("align", "none") != "none"
     for name in ARRAYS + (OPTIONAL_ARRAYS if aligned else ()):
         f = os.path.join(path, f"{name}.npy")
+        if name == "light" and not os.path.exists(f):
+            continue  # caches before light conditioning; a model that needs it says so
         if not os.path.exists(f):
             raise DataError(f"{f}: missing array of the cache")
         arrays[name] = np.load(f, mmap_mode="r")

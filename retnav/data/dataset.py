@@ -56,7 +56,8 @@ class CacheDataset(Dataset):
     Each sample: ``image`` uint8 (S, S, 3), ``goal_px`` float32 (2,), ``y`` int64 (3,),
     ``d`` float32 (3,) mm, ``traj_id`` int64. ``__getitems__`` returns a whole batch at once.
     For a light-aligned cache (an ``angle`` array) ``d`` is in each sample's view frame, as
-    ``y`` is (:func:`retnav.data.transforms.to_view_frame`).
+    ``y`` is (:func:`retnav.data.transforms.to_view_frame`), and a cache with a ``light``
+    array adds ``light`` float32 (3,) (:func:`retnav.data.transforms.light_geometry`).
     """
 
     def __init__(
@@ -83,6 +84,7 @@ class CacheDataset(Dataset):
         self._d = np.ascontiguousarray(d)
         self._y = np.ascontiguousarray(a["y"])
         self._traj = np.ascontiguousarray(a["traj_id"])
+        self._light = np.ascontiguousarray(a["light"]) if "light" in a else None
         self._images = a["images"]
         self._noise: np.ndarray | None = None
 
@@ -100,13 +102,16 @@ class CacheDataset(Dataset):
         images[order] = self._images[srt]
         if self.augment.active:
             images = self._augment(images)
-        return {
+        batch = {
             "image": torch.from_numpy(images),
             "goal_px": torch.from_numpy(self._goal[rows]),
             "y": torch.from_numpy(self._y[rows]),
             "d": torch.from_numpy(self._d[rows]),
             "traj_id": torch.from_numpy(self._traj[rows]),
         }
+        if self._light is not None:
+            batch["light"] = torch.from_numpy(self._light[rows])
+        return batch
 
     def _augment(self, images: np.ndarray) -> np.ndarray:
         """(n, ..., 3) uint8 -> the same, jittered per sample (see :class:`Augment`)."""

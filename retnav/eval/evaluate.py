@@ -75,11 +75,17 @@ def predict_indices(predictor: Any, cache: Any, idx: np.ndarray, progress: bool 
 
         it = tqdm(it, desc=desc, unit="sample", leave=False)
     angle = a.get("angle")
+    light = a.get("light") if getattr(predictor, "light_cond", False) else None
+    if getattr(predictor, "light_cond", False) and light is None:
+        raise DataError(f"{cache.path}: the artifact is light-conditioned and reads the "
+                        "cache's light.npy, which this cache lacks; prepare it again with this "
+                        "version")
     for k in it:
         i = int(idx[k])
         d, _ = predictor.predict_resized(np.asarray(a["images"][i]),
                                          np.asarray(a["goal_px"][i], np.float32)[None],
-                                         None if angle is None else angle[i:i + 1])
+                                         None if angle is None else angle[i:i + 1],
+                                         None if light is None else light[i:i + 1])
         out[k] = d[0]
     return out
 

@@ -72,6 +72,12 @@ class ModelConfig:
         fovea_align: ``"none"``, or ``"light"``: views turned so that the light falls along
             +u and d predicted in the views' frame (the predictor turns it back; it needs the
             light pipe's calibrated pose). Must match the cache's ``prepare.fovea_align``.
+        light_cond: light-aligned fovea only: three more constant input planes holding where
+            the light pipe is relative to the tip (:func:`retnav.data.transforms.
+            light_geometry`: its horizontal distance, its height, and the shadow's scale
+            between them), so the network need not guess how far the shadow moves per mm
+            of height. Training reads the cache's ``light`` array; navigation computes it
+            from the encoders' tip and the pipe's calibrated pose.
         mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
             whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
             binary disc; the goal is quantised to whole pixels of the resized input).
@@ -119,6 +125,7 @@ class ModelConfig:
     channels_last: bool = True
     fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
     fovea_align: str = "none"
+    light_cond: bool = False
     frame_hw: list[int] = field(default_factory=lambda: [480, 640])
 
     def input_spec(self) -> dict[str, Any]:
@@ -162,6 +169,10 @@ class ModelConfig:
         if self.fovea_align != "none" and self.fusion != "fovea":
             raise ConfigError("model.fovea_align", self.fovea_align,
                               "'none' unless model.fusion='fovea'")
+        check.boolean("model.light_cond", self.light_cond)
+        if self.light_cond and self.fovea_align != "light":
+            raise ConfigError("model.light_cond", self.light_cond,
+                              "false unless model.fovea_align='light' (fusion 'fovea')")
         hw = list(self.frame_hw)
         if len(hw) != 2 or not all(check.is_number(v) and isinstance(v, int) and v >= 16
                                    for v in hw):

@@ -32,7 +32,7 @@ import uuid
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 import torch
@@ -69,11 +69,13 @@ class NavigationGraph(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, image: Tensor, goal_px: Tensor
+    def forward(self, image: Tensor, goal_px: Tensor,
+                light: Optional[Tensor] = None  # noqa: UP045 (TorchScript)
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """image uint8 (1, S, S, 3), goal_px float32 (N, 2) resized px -> d_mm (N, 3),
-        std_mm (N, 3) (mm, goal - tip, robot frame) and logits (N, n_x), (N, n_y), (N, n_z)."""
-        lx, ly, lz = self.net.graph_logits(image, goal_px)
+        """image uint8 (1, S, S, 3), goal_px float32 (N, 2) resized px (and, for a
+        light-conditioned fovea, light (N, 3)) -> d_mm (N, 3), std_mm (N, 3) (mm, goal - tip,
+        robot frame) and logits (N, n_x), (N, n_y), (N, n_z)."""
+        lx, ly, lz = self.net.graph_logits(image, goal_px, light)
         d, s = self.net.decode(lx, ly, lz)
         return d, s, lx, ly, lz
 
@@ -134,14 +136,24 @@ def graph_input_shape(cfg: ModelConfig) -> list[Any]:
     return [1, s, s, 3]
 
 
-def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, Tensor]:
+def input_names(cfg: ModelConfig) -> list[str]:
+    """The exported graph's inputs: ``image``, ``goal_px`` and, light-conditioned, ``light``."""
+    return [*INPUT_NAMES, "light"] if cfg.light_cond else list(INPUT_NAMES)
+
+
+def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]:
     gen = torch.Generator().manual_seed(seed)
     s = cfg.input_size
     if cfg.fusion == "fovea":
         k = len(cfg.fovea_factors)
         image = torch.randint(0, 256, (n, k, s, s, 3), dtype=torch.uint8, generator=gen)
         hw = torch.tensor([cfg.frame_hw[1] - 1, cfg.frame_hw[0] - 1], dtype=torch.float32)
-        return image, torch.rand((n, 2), generator=gen) * hw
+        goals = torch.rand((n, 2), generator=gen) * hw
+        if cfg.light_cond:  # light_geometry's ranges: L / 10, H / 10, log s
+            lo = torch.tensor([0.0, -0.2, -3.0])
+            light = lo + torch.rand((n, 3), generator=gen) * torch.tensor([1.5, 1.4, 6.0])
+            return image, goals, light
+        return image, goals
     image = torch.randint(0, 256, (1, s, s, 3), dtype=torch.uint8, generator=gen)
     goals = torch.rand((n, 2), generator=gen) * (s - 1)
     return image, goals
@@ -278,10 +290,12 @@ def _write_graphs(graph: NavigationGraph, cfg: ModelConfig, tmp: Path,
              for p, r in zip(probes, refs, strict=True)])
         if "onnx" in formats:
             buf = io.BytesIO()
+            names = input_names(cfg)
             torch.onnx.export(
                 graph, probes[0], buf, dynamo=False, opset_version=ONNX_OPSET,
-                input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                input_names=names, output_names=list(OUTPUT_NAMES),
                 dynamic_axes={"goal_px": {0: "n_goals"},
+                              **({"light": {0: "n_goals"}} if cfg.light_cond else {}),
                               **({"image": {0: "n_goals"}} if cfg.fusion == "fovea" else {}),
                               **{k: {0: "n_goals"} for k in OUTPUT_NAMES}},
             )
@@ -289,8 +303,8 @@ def _write_graphs(graph: NavigationGraph, cfg: ModelConfig, tmp: Path,
             onnx_path.write_bytes(buf.getvalue())
             sess = _ort_session(str(onnx_path))
             parity["onnx"] = _worst(
-                [_max_abs(tuple(sess.run(None, {"image": p[0].numpy(),
-                                                "goal_px": p[1].numpy()})), r)
+                [_max_abs(tuple(sess.run(None, {k: v.numpy()
+                                                for k, v in zip(names, p, strict=True)})), r)
                  for p, r in zip(probes, refs, strict=True)])
     return parity
 
@@ -319,7 +333,8 @@ def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: An
                                  "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
         "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
                    "frame_hw": [int(v) for v in cfg.frame_hw],
-                   "align": cfg.fovea_align} if fovea else None),
+                   "align": cfg.fovea_align, "light_cond": bool(cfg.light_cond)}
+                  if fovea else None),
         "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean), "std": list(cfg.std)},
         "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
         "decode": cfg.decode,
@@ -329,7 +344,8 @@ def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: An
         "cache_manifest_hash": cache_manifest_hash,
         "val_error_table": vet,
         "sigma2_table": s2,
-        "inputs": {"image": graph_input_shape(cfg), "goal_px": ["n_goals", 2]},
+        "inputs": {"image": graph_input_shape(cfg), "goal_px": ["n_goals", 2],
+                   **({"light": ["n_goals", 3]} if cfg.light_cond else {})},
         "outputs": list(OUTPUT_NAMES),
         "files": files,
         "parity_max_abs": parity,
@@ -433,9 +449,13 @@ def _torchscript_runner(path: Path, device: str) -> Runner:
         module = torch.jit.load(str(path), map_location=device)
     module.eval()
 
-    def run(image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, ...]:
+    def run(image: np.ndarray, goal_px: np.ndarray, light: np.ndarray | None = None
+            ) -> tuple[np.ndarray, ...]:
+        args = [torch.from_numpy(image).to(device), torch.from_numpy(goal_px).to(device)]
+        if light is not None:
+            args.append(torch.from_numpy(light).to(device))
         with torch.inference_mode():
-            out = module(torch.from_numpy(image).to(device), torch.from_numpy(goal_px).to(device))
+            out = module(*args)
         return tuple(o.cpu().numpy() for o in out)
 
     return run
@@ -452,8 +472,12 @@ def _has_onnxruntime() -> bool:
 def _onnx_runner(path: Path) -> Runner:
     sess = _ort_session(str(path))
 
-    def run(image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(sess.run(None, {"image": image, "goal_px": goal_px}))
+    def run(image: np.ndarray, goal_px: np.ndarray, light: np.ndarray | None = None
+            ) -> tuple[np.ndarray, ...]:
+        feed = {"image": image, "goal_px": goal_px}
+        if light is not None:
+            feed["light"] = light
+        return tuple(sess.run(None, feed))
 
     return run
 
@@ -522,8 +546,9 @@ def _verify(pred: NetworkPredictor, model_path: Path) -> None:
     goals = np.array([[0.5 * (s - 1), 0.5 * (s - 1)], [0.0, s - 1.0]], dtype=np.float32)
     if pred.fusion == "fovea":
         image = np.zeros((2, len(pred.fovea_factors), s, s, 3), dtype=np.uint8)
+    light = np.zeros((2, 3), np.float32) if pred.light_cond else None
     try:
-        out = pred.runner(image, goals)
+        out = pred.runner(image, goals, light)
     except Exception as exc:
         raise DataError(f"{model_path}: the graph does not run on a ({s}, {s}) input as the "
                         f"sidecar's input_size says: {exc}") from exc

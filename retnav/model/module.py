@@ -86,13 +86,22 @@ class RetNavModule(L.LightningModule):
         self._val: dict[str, Tensor] = {}
 
     # ------------------------------------------------------------------ forward and loss
-    def forward(self, image: Tensor, goal_px: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Logits: image uint8 (B, S, S, 3), goal_px (B, 2) resized px -> (B, n_axis) x3."""
+    def forward(self, image: Tensor, goal_px: Tensor, light: Tensor | None = None
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        """Logits: image uint8 (B, S, S, 3), goal_px (B, 2) resized px (and, for a
+        light-conditioned fovea, light (B, 3)) -> (B, n_axis) x3."""
+        return self._logits(image, goal_px, light)
+
+    def _logits(self, image: Tensor, goal_px: Tensor, light: Tensor | None
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        if self.cfg.light_cond:
+            return self.net(image, goal_px, light)
         return self.net(image, goal_px)
 
-    def predict_mm(self, image: Tensor, goal_px: Tensor) -> tuple[Tensor, Tensor]:
+    def predict_mm(self, image: Tensor, goal_px: Tensor, light: Tensor | None = None
+                   ) -> tuple[Tensor, Tensor]:
         """Decoded prediction: d (B, 3) mm (goal - tip, robot frame) and std (B, 3) mm."""
-        return self.net.decode(*self.net(image, goal_px))
+        return self.net.decode(*self._logits(image, goal_px, light))
 
     def losses(self, logits: tuple[Tensor, Tensor, Tensor], y: Tensor,
                d: Tensor | None = None) -> Tensor:
@@ -117,9 +126,11 @@ class RetNavModule(L.LightningModule):
         return torch.stack(out)
 
     def _check_batch(self, batch: dict[str, Tensor]) -> None:
-        for key in ("image", "goal_px", "y"):
+        for key in ("image", "goal_px", "y") + (("light",) if self.cfg.light_cond else ()):
             if key not in batch:
-                raise DataError(f"batch lacks {key!r}; it has {sorted(batch)}")
+                hint = (" (model.light_cond reads the cache's light.npy: prepare the cache "
+                        "again with this version)") if key == "light" else ""
+                raise DataError(f"batch lacks {key!r}; it has {sorted(batch)}{hint}")
         img = batch["image"]
         s = self.net.input_size
         if self.cfg.fusion == "fovea":
@@ -160,7 +171,7 @@ class RetNavModule(L.LightningModule):
                 f"{int(self._bad_goals)} training goal pixels were non-finite or outside the "
                 f"{w}x{h} image in the last {CHECK_EVERY_N_STEPS} batches"
             )
-        logits = self.net(batch["image"], g)
+        logits = self._logits(batch["image"], g, batch.get("light"))
         ce = self.losses(logits, batch["y"], batch.get("d"))
         loss = ce.sum()
         bsz = int(g.shape[0])
@@ -191,7 +202,7 @@ class RetNavModule(L.LightningModule):
         check_goals(batch["goal_px"], self.goal_extent)
         if not self._val:
             self.on_validation_epoch_start()
-        logits = self.net(batch["image"], batch["goal_px"])
+        logits = self._logits(batch["image"], batch["goal_px"], batch.get("light"))
         ce = self.losses(logits, batch["y"], batch["d"])
         d_hat, _ = self.net.decode(*logits)
         d = batch["d"].to(torch.float32)
@@ -243,7 +254,7 @@ class RetNavModule(L.LightningModule):
     # ------------------------------------------------------------------ prediction
     def predict_step(self, batch: dict[str, Tensor], batch_idx: int) -> dict[str, Tensor]:
         """Decoded predictions of a batch: ``{"d_mm": (B, 3), "std_mm": (B, 3)}``."""
-        d, s = self.predict_mm(batch["image"], batch["goal_px"])
+        d, s = self.predict_mm(batch["image"], batch["goal_px"], batch.get("light"))
         return {"d_mm": d, "std_mm": s}
 
     # ------------------------------------------------------------------ optimisation

@@ -27,6 +27,7 @@ standard deviation as the per-axis uncertainty.
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 import torchvision
@@ -115,9 +116,11 @@ class GoalNet(nn.Module):
         lx, ly, lz = self.logits_multi(image, goal_px.unsqueeze(1))
         return lx.squeeze(1), ly.squeeze(1), lz.squeeze(1)
 
-    def graph_logits(self, image: Tensor, goal_px: Tensor) -> Logits:
+    def graph_logits(self, image: Tensor, goal_px: Tensor,
+                     light: Optional[Tensor] = None) -> Logits:  # noqa: UP045
         """The exported graph's call: one resized image (1, S, S, 3) uint8 and N goals
-        (N, 2) px -> logits (N, n_axis) x3 (the fovea overrides it with per-goal views)."""
+        (N, 2) px -> logits (N, n_axis) x3 (the fovea overrides it with per-goal views;
+        ``light`` is read only by a light-conditioned fovea)."""
         lx, ly, lz = self.logits_multi(image, goal_px.unsqueeze(0))
         return lx[0], ly[0], lz[0]
 
@@ -259,7 +262,10 @@ class FoveaNet(GoalNet):
     Input channels: the K views' normalised RGB (3K) and two constant planes holding the goal's
     position in the frame, scaled to [-1, 1] (the light's fall-off and the perspective depend
     on where in the view the goal is). The goal itself needs no layer: it is the centre pixel
-    of every view, at sub-pixel precision.
+    of every view, at sub-pixel precision. With ``light_cond`` three more constant planes
+    hold the light pipe relative to the tip (``light`` (B, 3),
+    :func:`retnav.data.transforms.light_geometry`), which sets how far the shadow moves per
+    mm of height.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -267,14 +273,17 @@ class FoveaNet(GoalNet):
         self.n_levels: int = len(cfg.fovea_factors)
         self.frame_h: float = float(cfg.frame_hw[0])
         self.frame_w: float = float(cfg.frame_hw[1])
-        self.backbone = _resnet18_trunk(3 * self.n_levels + 2)
+        self.light_cond: bool = bool(cfg.light_cond)
+        self.backbone = _resnet18_trunk(3 * self.n_levels + 2 + (3 if self.light_cond else 0))
         self.head_x = nn.Linear(512, self.n_bins[0])
         self.head_y = nn.Linear(512, self.n_bins[1])
         self.head_z = nn.Linear(512, self.n_bins[2])
 
-    def forward(self, image: Tensor, goal_px: Tensor) -> Logits:
+    def forward(self, image: Tensor, goal_px: Tensor, light: Optional[Tensor] = None  # noqa: UP045
+                ) -> Logits:
         """views (B, K, S, S, 3) uint8 (:func:`retnav.data.transforms.fovea_views`), goal_px
-        (B, 2) float px in the full frame -> logits (B, n_x), (B, n_y), (B, n_z)."""
+        (B, 2) float px in the full frame and, with ``light_cond``, light (B, 3) -> logits
+        (B, n_x), (B, n_y), (B, n_z)."""
         b = image.shape[0]
         k = image.shape[1]
         s = image.shape[2]
@@ -285,16 +294,25 @@ class FoveaNet(GoalNet):
                              device=g.device)
         pos = (g + 0.5) * scale - 1.0  # (B, 2), the frame's extent -> [-1, 1]
         planes = pos.view(b, 2, 1, 1).expand(b, 2, s, s)
-        x = torch.cat([rgb, planes], dim=1)
+        if self.light_cond:
+            if light is None:
+                raise ValueError("this network is light-conditioned (model.light_cond): give "
+                                 "light (B, 3), retnav.data.transforms.light_geometry")
+            lt = light.to(torch.float32).view(b, 3, 1, 1).expand(b, 3, s, s)
+            x = torch.cat([rgb, planes, lt], dim=1)
+        else:
+            x = torch.cat([rgb, planes], dim=1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         f = self.backbone(x)
         return self.head_x(f), self.head_y(f), self.head_z(f)
 
-    def graph_logits(self, image: Tensor, goal_px: Tensor) -> Logits:
+    def graph_logits(self, image: Tensor, goal_px: Tensor,
+                     light: Optional[Tensor] = None) -> Logits:  # noqa: UP045
         """See :meth:`GoalNet.graph_logits`: here ``image`` holds the N goals' views
-        (N, K, S, S, 3) uint8 and ``goal_px`` (N, 2) full-frame px."""
-        return self.forward(image, goal_px)
+        (N, K, S, S, 3) uint8, ``goal_px`` (N, 2) full-frame px and ``light`` (N, 3) or
+        None."""
+        return self.forward(image, goal_px, light)
 
     def logits_multi(self, image: Tensor, goal_px: Tensor) -> Logits:
         """Not defined for the fovea: each goal has views of its own (use :meth:`forward`)."""

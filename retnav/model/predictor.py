@@ -21,6 +21,7 @@ from retnav.data.transforms import (
     fovea_pyramid,
     fovea_views,
     light_angle,
+    light_geometry,
     resize_frame,
     scale_goal_px,
     std_to_robot,
@@ -28,9 +29,10 @@ from retnav.data.transforms import (
 )
 from retnav.errors import ConfigError, DataError
 
-#: Runs the exported graph: image (1, S, S, 3) uint8, goal_px (N, 2) float32 resized px ->
-#: d_mm (N, 3), std_mm (N, 3), logits_x (N, n_x), logits_y (N, n_y), logits_z (N, n_z).
-Runner = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]
+#: Runs the exported graph: image (1, S, S, 3) uint8, goal_px (N, 2) float32 resized px (and,
+#: light-conditioned, light (N, 3) float32, else None) -> d_mm (N, 3), std_mm (N, 3),
+#: logits_x (N, n_x), logits_y (N, n_y), logits_z (N, n_z).
+Runner = Callable[[np.ndarray, np.ndarray, np.ndarray | None], tuple[np.ndarray, ...]]
 
 
 @runtime_checkable
@@ -94,7 +96,10 @@ class NetworkPredictor:
     cache's own function), so no caller can crop differently from training. A light-aligned
     fovea artifact (sidecar ``fovea.align = "light"``) turns each goal's views so that the
     light falls along +u and turns the prediction back into the robot frame; it needs the
-    light pipe's tip in the frame from a calibration (:meth:`set_light_px`).
+    light pipe's tip in the frame from a calibration (:meth:`set_light_px`). A
+    light-conditioned artifact (sidecar ``fovea.light_cond``) also reads where the pipe is
+    relative to the tip (:func:`retnav.data.transforms.light_geometry`), from the pipe's
+    calibrated position and the encoders' tip (:meth:`set_light_mm`, :meth:`set_tip_source`).
 
     Args:
         runner: the graph (see :data:`Runner`).
@@ -122,11 +127,45 @@ class NetworkPredictor:
             raise DataError(f"{meta.get('_sidecar_path', 'sidecar')}: fovea.align "
                             f"{self.align!r}; expected 'none' or 'light'")
         self.light_px: np.ndarray | None = None
+        self.light_cond = bool(fov.get("light_cond", False))
+        self.light_mm: np.ndarray | None = None
+        self._tip: Callable[[], np.ndarray] | None = None
 
     @property
     def needs_light(self) -> bool:
         """Whether :meth:`predict` needs the light pipe's pose (:meth:`set_light_px`)."""
         return self.align == "light"
+
+    @property
+    def needs_tip(self) -> bool:
+        """Whether :meth:`predict` also needs the pipe's position and the tip's
+        (:meth:`set_light_mm`, :meth:`set_tip_source`)."""
+        return self.light_cond
+
+    def set_light_mm(self, light_mm: np.ndarray) -> None:
+        """The light pipe's calibrated tip (3,) mm, robot frame (``Sensors.light_mm``)."""
+        lp = np.asarray(light_mm, np.float64).reshape(-1)
+        if lp.shape != (3,) or not np.isfinite(lp).all():
+            raise ConfigError("light_mm", np.asarray(light_mm).tolist(),
+                              "three finite numbers (mm, robot frame)")
+        self.light_mm = lp
+
+    def set_tip_source(self, tip_mm: Callable[[], np.ndarray]) -> None:
+        """Where :meth:`predict` reads the tip (3,) mm, robot frame: e.g. this period's
+        encoder reading, ``lambda: sensors.encoders()[0]``."""
+        self._tip = tip_mm
+
+    def light_input(self, n: int) -> np.ndarray | None:
+        """The light-conditioned graph's ``light`` input (n, 3) float32 for this moment's
+        tip, or None for an artifact without it."""
+        if not self.light_cond:
+            return None
+        if self.light_mm is None or self._tip is None:
+            raise DataError("this artifact is light-conditioned (fovea.light_cond): give the "
+                            "light pipe's calibrated position and the tip's source first "
+                            "(NetworkPredictor.set_light_mm, set_tip_source)")
+        row = light_geometry(np.asarray(self._tip(), np.float64)[None], self.light_mm)
+        return np.repeat(row, n, axis=0)
 
     def set_light_px(self, light_px: np.ndarray) -> None:
         """The light pipe's tip (2,) px (u right, v down) in the full-resolution frame, as a
@@ -134,10 +173,12 @@ class NetworkPredictor:
         self.light_px = check_light_px(light_px)
 
     def predict_views(self, views: np.ndarray, goal_px: np.ndarray,
-                      angle: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      angle: np.ndarray | None = None, light: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """Fovea artifacts: (N, K, S, S, 3) uint8 views (:func:`fovea_views`) and their (N, 2)
         full-frame goal px -> (N, 3) d_mm and (N, 3) std_mm, float64, robot frame. A
-        light-aligned artifact needs the views' turn ``angle`` (N,) rad."""
+        light-aligned artifact needs the views' turn ``angle`` (N,) rad, a light-conditioned
+        one ``light`` (N, 3) (:func:`light_geometry`)."""
         s, k = self.input_size, len(self.fovea_factors)
         g = np.ascontiguousarray(goal_px, dtype=np.float32).reshape(-1, 2)
         if views.shape != (len(g), k, s, s, 3) or views.dtype != np.uint8:
@@ -146,14 +187,20 @@ class NetworkPredictor:
         if self.needs_light and angle is None:
             raise DataError("this artifact's views are light-aligned (fovea.align='light'); "
                             "give each view's turn angle (retnav.data.transforms.light_angle)")
-        d, sd = self._run_chunks(lambda i, j: (np.ascontiguousarray(views[i:j]), g[i:j]),
-                                 len(g))
+        lt = None
+        if self.light_cond:
+            if light is None:
+                raise DataError("this artifact is light-conditioned (fovea.light_cond): give "
+                                "each view's light input (retnav.data.transforms.light_geometry)")
+            lt = np.ascontiguousarray(light, dtype=np.float32).reshape(len(g), 3)
+        d, sd = self._run_chunks(lambda i, j: (np.ascontiguousarray(views[i:j]), g[i:j],
+                                               None if lt is None else lt[i:j]), len(g))
         if self.needs_light:
             a = np.asarray(angle, np.float64).reshape(-1)
             return to_view_frame(d, a, inverse=True), std_to_robot(sd, a)
         return d, sd
 
-    def _run_chunks(self, chunk: Callable[[int, int], tuple[np.ndarray, np.ndarray]], n: int
+    def _run_chunks(self, chunk: Callable[[int, int], tuple[Any, ...]], n: int
                     ) -> tuple[np.ndarray, np.ndarray]:
         d = np.empty((n, 3), dtype=np.float64)
         sd = np.empty((n, 3), dtype=np.float64)
@@ -166,22 +213,23 @@ class NetworkPredictor:
         return d, sd
 
     def predict_resized(self, small: np.ndarray, goal_small: np.ndarray,
-                        angle: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        angle: np.ndarray | None = None, light: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`predict` on the network's input as the training cache stores it: an
         already resized (S, S, 3) uint8 image and (N, 2) resized-px goals, or for a fovea
         artifact the (N, K, S, S, 3) (or one (K, S, S, 3)) views and (N, 2) full-frame goals
-        (and, light-aligned, the cache's ``angle`` (N,) rad); returns (N, 3) d_mm and (N, 3)
-        std_mm, float64, robot frame."""
+        (and, light-aligned, the cache's ``angle`` (N,) rad; light-conditioned, its ``light``
+        (N, 3)); returns (N, 3) d_mm and (N, 3) std_mm, float64, robot frame."""
         if self.fusion == "fovea":
             v = small if small.ndim == 5 else small[None]
-            return self.predict_views(v, goal_small, angle)
+            return self.predict_views(v, goal_small, angle, light)
         s = self.input_size
         if small.shape != (s, s, 3) or small.dtype != np.uint8:
             raise DataError(f"resized image has shape {small.shape}, dtype {small.dtype}; "
                             f"expected ({s}, {s}, 3) uint8")
         img = np.ascontiguousarray(small[None])
         gs = np.ascontiguousarray(goal_small, dtype=np.float32)
-        return self._run_chunks(lambda i, j: (img, gs[i:j]), gs.shape[0])
+        return self._run_chunks(lambda i, j: (img, gs[i:j], None), gs.shape[0])
 
     def predict(self, image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """See :meth:`Predictor.predict`."""
@@ -201,7 +249,7 @@ class NetworkPredictor:
                 angle = light_angle(g, self.light_px)
             pyr = fovea_pyramid(image, self.fovea_factors)
             views = fovea_views(pyr, g, self.input_size, self.fovea_factors, angle)
-            return self.predict_views(views, g, angle)
+            return self.predict_views(views, g, angle, self.light_input(len(g)))
         small = resize_frame(image, self.input_size)
         gs = scale_goal_px(g, image.shape[:2], self.input_size)
         return self.predict_resized(small, gs)

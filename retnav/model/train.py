@@ -81,6 +81,10 @@ def run_train(app: TrainApp) -> dict[str, Any]:
     dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec(),
                           input_spec=app.model.input_spec())
     dm.setup("fit")
+    if app.model.light_cond and "light" not in dm.cache.arrays:
+        raise DataError(f"{app.data.cache_dir}: model.light_cond=true reads the cache's "
+                        "light.npy, which this cache lacks; prepare it again with this version "
+                        "(prepare.fovea_align=light), or set model.light_cond=false")
     if len(dm.train_set) == 0:
         raise DataError(f"{app.data.cache_dir}: no in-range training samples after the split")
     has_val = len(dm.val_set) > 0

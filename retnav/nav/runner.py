@@ -378,6 +378,9 @@ class Navigator:
         predictor = predictor if predictor is not None else self.predictor_for_trial(trial)
         if getattr(predictor, "needs_light", False):
             predictor.set_light_px(sensors.light_px())
+        if getattr(predictor, "needs_tip", False):
+            predictor.set_light_mm(sensors.light_mm())
+            predictor.set_tip_source(lambda: sensors.encoders()[0])
         if inj is not None:
             inj.apply_to_stage(w.stage)
             predictor = FaultyPredictor(predictor, inj, lambda: sensors.time_s)

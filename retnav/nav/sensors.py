@@ -145,7 +145,13 @@ class Sensors:
         pose in the eye (the eye as placed now) plus the calibration error, projected by the
         calibrated camera. The pipe moves with the eye; this is not updated for drift."""
         w = self._world
-        return w.camera.project((w.eye.light_pos + w.offset + self._light_err)[None])[0]
+        return w.camera.project(self.light_mm()[None])[0]
+
+    def light_mm(self) -> np.ndarray:
+        """The light pipe's tip (3,) mm, robot frame, as calibrated at the trial's start (see
+        :meth:`light_px`, which projects this point)."""
+        w = self._world
+        return np.asarray(w.eye.light_pos + w.offset + self._light_err, float).copy()
 
     @property
     def time_s(self) -> float:

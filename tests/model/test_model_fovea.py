@@ -168,7 +168,8 @@ def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
     module = RetNavModule(cfg).eval()
     art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
     meta = read_sidecar(art)
-    assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640], "align": "none"}
+    assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640], "align": "none",
+                            "light_cond": False}
     assert meta["inputs"]["image"] == ["n_goals", 3, 32, 32, 3]
     assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
     frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
