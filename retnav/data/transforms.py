@@ -163,31 +163,39 @@ def light_geometry(tip_mm: np.ndarray, light_mm: np.ndarray) -> np.ndarray:
     """Where the light pipe is relative to the tip, as the network's conditioning input.
 
     A tip at height h above a locally flat retina, lit by a pipe at horizontal distance L and
-    height H above the tip, casts its shadow L h / H away from its foot: the shadow moves
-    s = L / H mm per mm of height, and s varies from eye to eye (the pipe's pose) and along
-    a trajectory (0.3 to 6 over the recipe's eyes). The image alone shows the shadow's
-    direction but not s, so a network that must read height from the tip-shadow gap learns
-    an average s; these three numbers tell it the actual one.
+    height H above the retina, casts its shadow L h / (H - h) away from its foot: near the
+    retina the shadow moves about s = L / H mm per mm of height, and s differs from eye to
+    eye (the pipe's pose) and across the view. The image shows the shadow's direction but not
+    s, so a network that reads height from the tip-shadow gap without it learns an average s.
+
+    Only the tip's horizontal position is used. Its height (H - h, from the encoders) would
+    hand the network the answer: with the fundus at a fixed height the network learns the
+    tip's height above it per training eye, and misses every new eye by a constant (measured:
+    -0.9 mm on the held-out open-sky eye; docs/perception.md). H is the pipe's height above
+    the eye's fundus as placed (z = 0 of the eye frame, the untilted bowl's bottom), which a
+    real system takes from the pipe's insertion depth; its calibration error enters through
+    ``light_mm``.
 
     Args:
         tip_mm: (N, 3) mm, robot frame (from the encoders in navigation, the recorded tip in
-            training); light_mm: (3,) mm, robot frame, the pipe's calibrated tip.
+            training); only x and y are read. light_mm: (3,) mm, robot frame, the pipe's
+            calibrated tip.
     Returns:
-        (N, 3) float32: L / 10 mm, H / 10 mm (negative when the tip is above the pipe) and
-        log s with H floored at 0.1 mm and s clipped to [0.05, 20] (a pipe level with or
-        below the tip casts no usable shadow; the clip keeps the input bounded).
+        (N, 3) float32: L / 10 mm, H / 10 mm and log(L / H), with H floored at 1 mm and L / H
+        clipped to [0.05, 20] (bounded inputs for any pose).
     """
     tip = np.asarray(tip_mm, np.float64).reshape(-1, 3)
     lp = np.asarray(light_mm, np.float64).reshape(-1)
     if lp.shape != (3,) or not np.isfinite(lp).all():
         raise ConfigError("light_mm", np.asarray(light_mm).tolist(),
                           "three finite numbers (mm, robot frame)")
-    if not np.isfinite(tip).all():
+    if not np.isfinite(tip[:, :2]).all():
         raise DataError("light_geometry: a tip position is not finite")
     horiz = np.linalg.norm(tip[:, :2] - lp[:2], axis=1)
-    height = lp[2] - tip[:, 2]
-    scale = np.clip(horiz / np.maximum(height, 0.1), 0.05, 20.0)
-    return np.stack([horiz / 10.0, height / 10.0, np.log(scale)], axis=1).astype(np.float32)
+    height = max(float(lp[2]), 1.0)
+    scale = np.clip(horiz / height, 0.05, 20.0)
+    return np.stack([horiz / 10.0, np.full_like(horiz, height / 10.0), np.log(scale)],
+                    axis=1).astype(np.float32)
 
 
 def to_view_frame(d: np.ndarray, angle: np.ndarray, inverse: bool = False) -> np.ndarray:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ConsoleProcess, wait_for
+from consolehelpers import ConsoleProcess, wait_for
 from starlette.testclient import TestClient
 
 from retnav.console.config import ConsoleRefused, load_console

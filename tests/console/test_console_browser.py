@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ConsoleProcess
+from consolehelpers import ConsoleProcess
 
 CHROMIUM = "/usr/bin/chromium"
 

@@ -15,6 +15,7 @@ from retnav.data.transforms import (
     fovea_pyramid,
     fovea_views,
     light_angle,
+    light_geometry,
     std_to_robot,
     to_view_frame,
 )
@@ -140,6 +141,28 @@ def test_the_shadow_falls_along_the_light_angle_from_the_metadata(kind: str, see
         want = light_angle(tip_px[None], light_px)[0]
         diff = (math.atan2(d_px[1], d_px[0]) - want + math.pi) % (2 * math.pi) - math.pi
         assert abs(math.degrees(diff)) < 3.0, (xy, math.degrees(diff))
+        # Similar triangles: the shadow lies on the ray from the pipe through the tip, so it
+        # moves L / (H - z_tip) mm sideways per mm it lies below the tip, away from the pipe,
+        # whatever the retina's shape (H: the pipe above the fundus, z = 0 of the eye)...
+        horiz, height, log_s = light_geometry(tip[None], world.eye.light_pos)[0]
+        lp = world.eye.light_pos
+        assert np.isclose(horiz * 10, np.linalg.norm(tip[:2] - lp[:2]), atol=1e-5)
+        assert np.isclose(height * 10, lp[2], atol=1e-5)
+        assert np.isclose(math.exp(log_s), horiz / height, rtol=1e-5)
+        drop = tip[2] - shadow[2]
+        side = shadow[:2] - tip[:2]
+        assert drop > 0.5
+        assert np.isclose(np.linalg.norm(side) / drop, 10 * horiz / (10 * height - tip[2]),
+                          rtol=1e-3)
+        away = (tip[:2] - lp[:2]) / (10 * horiz)
+        assert np.isclose(side @ away, np.linalg.norm(side), rtol=1e-6)
+        # ... and the input does not tell the tip's height, which would be the answer itself
+        high = tip + np.array([0.0, 0.0, 2.0])
+        assert np.array_equal(light_geometry(high[None], lp), light_geometry(tip[None], lp))
+    # the navigation's calibrated pipe is what light_px projects
+    sensors = Sensors(world, light_error_mm=0.3, light_rng=np.random.default_rng(5))
+    assert 0.0 < np.linalg.norm(sensors.light_mm() - world.eye.light_pos) <= 0.3 + 1e-9
+    assert np.allclose(world.project(sensors.light_mm()), sensors.light_px(), atol=1e-9)
     # a calibration error moves the pixel by at most its size over the magnification there
     err = Sensors(world, light_error_mm=0.5, light_rng=np.random.default_rng(3)).light_px()
     mm_per_px = float(world.camera.mm_per_px_at(world.eye.light_pos[2] + 0.5))
@@ -158,6 +181,76 @@ def test_fovea_net_uses_the_goal_position_planes() -> None:
     assert a[0].shape == (2, 854)
     # Same views, other goal positions: the position planes change the output.
     assert not torch.allclose(a[2], b[2])
+
+
+def test_light_geometry_is_bounded_and_refuses_bad_input() -> None:
+    tips = np.array([[0.0, 0.0, 1.0], [6.0, 8.0, 7.0], [-200.0, 0.0, 9.0]])
+    g = light_geometry(tips, np.array([6.0, 8.0, 7.0]))
+    assert g.dtype == np.float32 and g.shape == (3, 3)
+    assert np.allclose(g[0], [1.0, 0.7, math.log(10 / 7)], atol=1e-6)
+    assert np.isclose(g[1, 2], math.log(0.05))  # under the pipe: L / H clipped, finite
+    assert np.isclose(g[2, 2], math.log(20.0))
+    low = light_geometry(tips, np.array([6.0, 8.0, -3.0]))  # a pipe below the fundus
+    assert np.allclose(low[:, 1], 0.1) and np.isfinite(low).all()
+    with pytest.raises(ConfigError, match="light_mm"):
+        light_geometry(tips, np.array([0.0, np.nan, 1.0]))
+    with pytest.raises(DataError, match="not finite"):
+        light_geometry(np.array([[0.0, np.inf, 1.0]]), np.zeros(3))
+
+
+def test_light_conditioned_net_reads_its_planes_and_needs_them() -> None:
+    from retnav.model.net import build_net
+
+    with pytest.raises(ConfigError, match="light_cond"):
+        ModelConfig(fusion="fovea", input_size=32, light_cond=True).validate()
+    net = build_net(ModelConfig(fusion="fovea", input_size=32, fovea_align="light",
+                                light_cond=True)).eval()
+    views = torch.randint(0, 256, (2, 3, 32, 32, 3), dtype=torch.uint8)
+    g = torch.tensor([[100.0, 100.0], [500.0, 400.0]])
+    light = torch.tensor([[0.5, 0.6, 0.2], [0.9, 0.3, 1.1]])
+    with torch.no_grad():
+        a = net(views, g, light)
+        b = net(views, g, light.flip(0))
+        with pytest.raises(ValueError, match="light_cond"):
+            net(views, g)
+    assert not torch.allclose(a[2], b[2])
+
+
+def test_light_conditioned_artifact_reads_the_pipe_and_the_encoders_tip(tmp_path) -> None:
+    from retnav.model.export import export_model, load_predictor, read_sidecar
+    from retnav.model.module import RetNavModule
+
+    cfg = ModelConfig(fusion="fovea", input_size=32, fovea_align="light", light_cond=True)
+    module = RetNavModule(cfg).eval()
+    art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
+    meta = read_sidecar(art)
+    assert meta["fovea"]["light_cond"] is True and meta["inputs"]["light"] == ["n_goals", 3]
+    assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
+    frame = np.random.default_rng(1).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    goals = np.array([[320.0, 240.0], [100.5, 50.25]])
+    pipe = np.array([5.0, 2.0, 7.0])
+    tip = [np.array([0.0, 0.0, 3.0])]
+    for backend in ("onnx", "torchscript"):
+        pred = load_predictor(art, backend=backend)
+        assert pred.needs_light and pred.needs_tip
+        pred.set_light_px(np.array([600.0, 200.0]))
+        with pytest.raises(DataError, match="set_light_mm"):
+            pred.predict(frame, goals)
+        pred.set_light_mm(pipe)
+        pred.set_tip_source(lambda: tip[0])
+        d, _ = pred.predict(frame, goals)
+        a = light_angle(goals, pred.light_px)
+        lt = torch.from_numpy(light_geometry(np.repeat(tip[0][None], 2, 0), pipe))
+        with torch.no_grad():
+            ref, _ = module.predict_mm(
+                torch.from_numpy(fovea_views(frame, goals, 32, (1, 2, 4), a)),
+                torch.from_numpy(goals).float(), lt)
+        assert np.allclose(d, to_view_frame(ref.numpy(), a, inverse=True), atol=1e-4)
+        tip[0] = np.array([1.0, -2.0, 5.5])  # the tip moved: the answer reads the new one
+        assert not np.allclose(pred.predict(frame, goals)[0], d)
+        tip[0] = np.array([0.0, 0.0, 3.0])
+    with pytest.raises(ConfigError, match="light_mm"):
+        pred.set_light_mm(np.array([1.0, 2.0]))
 
 
 def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
@@ -255,6 +348,18 @@ def test_fovea_cache_layout(tiny_fovea_cache) -> None:
     ok = cache.arrays["in_range"]
     y = cache.spec.to_index(to_view_frame(d, a))[0]
     assert np.array_equal(y[ok], cache.arrays["y"][ok])
+    # the light input is the pipe relative to each sample's tip: goal - d for own-goal rows
+    from retnav.data.cache import light_mm_from_metadata
+    from retnav.data.mcap_io import read_recording
+
+    src = manifest["sources"][0]
+    rec = read_recording(src["path"], with_images=False)
+    tips = np.array([st["tip_p"] for st in rec.states])
+    light = cache.arrays["light"][:src["n_frames"]]
+    want = light_geometry(tips, light_mm_from_metadata(rec.metadata))
+    # every cached row is one of the recording's frames: its light row is that frame's
+    dist = np.abs(light[:, None, :] - want[None, :, :]).max(axis=2).min(axis=1)
+    assert light.shape == (src["n_frames"], 3) and dist.max() < 1e-6
     with pytest.raises(DataError, match="input"):
         load_cache(str(path), input_spec={"kind": "frame", "size": 32})
 
@@ -267,17 +372,33 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
 
     kind, cache, _ = tiny_fovea_cache
     run = tmp_path / "run"
+    # the intact kind's network also reads the light pipe's geometry (model.light_cond)
+    light_cond = kind == "intact"
     app = load("train", [f"data.cache_dir={cache}", f"output_dir={run}", "model=resnet18_fovea",
                          "model.input_size=32", "model.fovea_align=light",
+                         f"model.light_cond={str(light_cond).lower()}",
                          "trainer.max_epochs=1",
                          "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
                          "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
     s = train_export_evaluate(app)
     pred = load_predictor(s["artifact"])
-    assert pred.fusion == "fovea"
+    assert pred.fusion == "fovea" and pred.needs_tip == light_cond
+    if light_cond:  # a cache from before light.npy is refused before training, saying why
+        import shutil
+
+        old = tmp_path / "old_cache"
+        shutil.copytree(cache, old, ignore=shutil.ignore_patterns("light.npy"))
+        bad = load("train", [f"data.cache_dir={old}", f"output_dir={tmp_path / 'bad'}",
+                             "model=resnet18_fovea", "model.input_size=32",
+                             "model.fovea_align=light", "model.light_cond=true"])
+        with pytest.raises(DataError, match="light.npy"):
+            train_export_evaluate(bad)
     assert (run / "eval" / "errors.csv").is_file()
     frame = np.zeros((H, W, 3), np.uint8)
     pred.set_light_px(np.array([600.0, 240.0]))
+    if light_cond:
+        pred.set_light_mm(np.array([6.0, 2.0, 7.0]))
+        pred.set_tip_source(lambda: np.array([0.0, 0.0, 3.0]))
     d, _ = pred.predict(frame, np.array([[320.0, 240.0]]))
     assert d.shape == (1, 3) and np.isfinite(d).all()
     from retnav.nav.runner import run_protocol
