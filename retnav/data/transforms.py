@@ -155,6 +155,15 @@ def light_angle(goal_px: np.ndarray, light_px: np.ndarray) -> np.ndarray:
     return np.arctan2(g[:, 1] - lp[1], g[:, 0] - lp[0])
 
 
+def check_light_mm(light_mm: np.ndarray) -> np.ndarray:
+    """The light pipe's tip as (3,) float64 mm; :class:`ConfigError` unless three finite."""
+    lp = np.asarray(light_mm, np.float64).reshape(-1)
+    if lp.shape != (3,) or not np.isfinite(lp).all():
+        raise ConfigError("light_mm", np.asarray(light_mm).tolist(),
+                          "three finite numbers (mm, robot frame)")
+    return lp
+
+
 #: Columns of :func:`light_geometry`.
 LIGHT_GEOMETRY = ("horizontal_mm/10", "height_mm/10", "log_scale")
 
@@ -185,10 +194,7 @@ def light_geometry(tip_mm: np.ndarray, light_mm: np.ndarray) -> np.ndarray:
         clipped to [0.05, 20] (bounded inputs for any pose).
     """
     tip = np.asarray(tip_mm, np.float64).reshape(-1, 3)
-    lp = np.asarray(light_mm, np.float64).reshape(-1)
-    if lp.shape != (3,) or not np.isfinite(lp).all():
-        raise ConfigError("light_mm", np.asarray(light_mm).tolist(),
-                          "three finite numbers (mm, robot frame)")
+    lp = check_light_mm(light_mm)
     if not np.isfinite(tip[:, :2]).all():
         raise DataError("light_geometry: a tip position is not finite")
     horiz = np.linalg.norm(tip[:, :2] - lp[:2], axis=1)

@@ -10,7 +10,10 @@ Layout of an artifact directory::
 Both graphs have the same signature: ``image`` uint8 (1, S, S, 3) RGB resized with
 :func:`retnav.data.transforms.resize_frame`, ``goal_px`` float32 (N, 2) px in the resized
 image -> ``d_mm`` (N, 3), ``std_mm`` (N, 3), ``logits_x`` (N, n_x), ``logits_y``,
-``logits_z``. Normalisation, the goal layer and decoding are inside the graph.
+``logits_z``. Normalisation, the goal layer and decoding are inside the graph. A fovea graph
+takes each goal's views, ``image`` uint8 (N, K, S, S, 3), and full-frame ``goal_px``; a
+light-conditioned one (``model.light_cond``) a third input, ``light`` float32 (N, 3)
+(:func:`retnav.data.transforms.light_geometry`).
 
 :func:`load_predictor` refuses (with :class:`DataError` naming the file and the problem) a
 sidecar with missing keys or another schema version, a model file whose SHA-256 differs from
@@ -149,9 +152,9 @@ def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]
         image = torch.randint(0, 256, (n, k, s, s, 3), dtype=torch.uint8, generator=gen)
         hw = torch.tensor([cfg.frame_hw[1] - 1, cfg.frame_hw[0] - 1], dtype=torch.float32)
         goals = torch.rand((n, 2), generator=gen) * hw
-        if cfg.light_cond:  # light_geometry's ranges: L / 10, H / 10, log s
-            lo = torch.tensor([0.0, -0.2, -3.0])
-            light = lo + torch.rand((n, 3), generator=gen) * torch.tensor([1.5, 1.4, 6.0])
+        if cfg.light_cond:  # light_geometry's ranges: L / 10, H / 10, log(L / H)
+            lo = torch.tensor([0.0, 0.1, -3.0])
+            light = lo + torch.rand((n, 3), generator=gen) * torch.tensor([1.5, 1.0, 6.0])
             return image, goals, light
         return image, goals
     image = torch.randint(0, 256, (1, s, s, 3), dtype=torch.uint8, generator=gen)

@@ -17,6 +17,7 @@ import numpy as np
 from retnav.data.bins import BinSpec
 from retnav.data.config import FOVEA_ALIGNS
 from retnav.data.transforms import (
+    check_light_mm,
     check_light_px,
     fovea_pyramid,
     fovea_views,
@@ -144,11 +145,7 @@ class NetworkPredictor:
 
     def set_light_mm(self, light_mm: np.ndarray) -> None:
         """The light pipe's calibrated tip (3,) mm, robot frame (``Sensors.light_mm``)."""
-        lp = np.asarray(light_mm, np.float64).reshape(-1)
-        if lp.shape != (3,) or not np.isfinite(lp).all():
-            raise ConfigError("light_mm", np.asarray(light_mm).tolist(),
-                              "three finite numbers (mm, robot frame)")
-        self.light_mm = lp
+        self.light_mm = check_light_mm(light_mm)
 
     def set_tip_source(self, tip_mm: Callable[[], np.ndarray]) -> None:
         """Where :meth:`predict` reads the tip (3,) mm, robot frame: e.g. this period's
