@@ -164,10 +164,6 @@ def check_light_mm(light_mm: np.ndarray) -> np.ndarray:
     return lp
 
 
-#: Columns of :func:`light_geometry`.
-LIGHT_GEOMETRY = ("horizontal_mm/10", "height_mm/10", "log_scale")
-
-
 def light_geometry(tip_mm: np.ndarray, light_mm: np.ndarray) -> np.ndarray:
     """Where the light pipe is relative to the tip, as the network's conditioning input.
 
