@@ -1,4 +1,5 @@
-"""The MAP refinement's two bookkeepings (one problem on scalars, a batch on arrays) agree."""
+"""The MAP refinement: its residuals and their Jacobian, and its two bookkeepings (one problem
+on scalars, a batch on arrays), which agree."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from retnav.bench.geometry import paper_case
 from retnav.geometry import fit_ellipsoid
-from retnav.geometry.ellipsoid import _lm, _MAPProblem, _prior_terms, _solve_map
+from retnav.geometry.ellipsoid import _lm, _MAPProblem, _prior_terms, _residuals, _solve_map
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -53,3 +54,33 @@ def test_the_single_refinement_returns_the_residuals_of_its_result() -> None:
     cost_at, r_at, _ = prob.evaluate(theta, False)
     assert np.array_equal(r, r_at) and cost == cost_at
     assert isinstance(cost, float) and r.shape == (len(case.points),)
+
+
+def test_the_radial_residuals_jacobian_matches_finite_differences() -> None:
+    # One surface, a batch sharing the points (bootstrap) and a batch with its own points.
+    case = paper_case(np.random.default_rng(6), n=40, sigma=0.03)
+    rng = np.random.default_rng(7)
+    base = np.concatenate([case.prior_center, np.array([1.0, 0.1, 0.9, 0.05, -0.1, 1.1]) / 11.0])
+    thetas = base + 0.01 * rng.standard_normal((3, 9))
+    own = case.points + 0.05 * rng.standard_normal((3,) + case.points.shape)
+    for theta, P in ((base, case.points), (thetas, case.points), (thetas, own)):
+        r, J = _residuals(theta, P, True)
+        assert r.shape == theta.shape[:-1] + (len(case.points),) and J.shape == r.shape + (9,)
+        assert np.array_equal(_residuals(theta, P, False)[0], r)
+        h = 1e-6
+        for m in range(9):
+            e = np.zeros(9)
+            e[m] = h
+            fd = (_residuals(theta + e, P, False)[0] - _residuals(theta - e, P, False)[0]) / (2 * h)
+            assert np.allclose(J[..., m], fd, rtol=1e-5, atol=1e-7), m
+
+
+def test_the_radial_residual_is_the_distance_along_the_ray_from_the_centre() -> None:
+    # A sphere of radius 11 mm: points at radius rho along any ray have r = rho - 11.
+    c = np.array([0.5, -0.3, 11.2])
+    theta = np.concatenate([c, np.array([1, 0, 1, 0, 0, 1]) / 11.0])
+    u = np.random.default_rng(8).standard_normal((50, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    rho = np.linspace(9.0, 13.0, 50)
+    r, _ = _residuals(theta, c + rho[:, None] * u, False)
+    assert np.allclose(r, rho - 11.0, atol=1e-12)
