@@ -4,12 +4,16 @@ Each raises :class:`retnav.errors.ConfigError` naming the dotted field, quoting 
 saying what would be valid. One rule for booleans everywhere: ``True``/``False`` are never
 numbers (``isinstance(True, int)`` holds in Python, so a YAML ``yes`` would otherwise pass as
 1), and only a real ``bool`` passes :func:`boolean`.
+
+A schema may declare a field's rule beside it with :func:`spec` and apply them all with
+:func:`check_fields`; rules that relate two fields stay in its ``validate``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from retnav.errors import ConfigError
@@ -125,6 +129,23 @@ def interval(
         raise ConfigError(field, value,
                           f"a pair [low, high] with low <= high{within}{extra}{unit}")
     return a, b
+
+
+def spec(default: Any, rule: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """A dataclass field defaulting to ``default`` whose value ``rule(name, value, *args,
+    **kwargs)`` checks (``rule`` one of this module's checkers), so that the range is read
+    where the field is declared: ``width: int = spec(640, integer, 32, 4096)``."""
+    return dataclasses.field(default=default, metadata={"rule": (rule, args, kwargs)})
+
+
+def check_fields(obj: Any, prefix: str) -> None:
+    """Apply the rule of every :func:`spec` field of the dataclass instance ``obj``, naming
+    each ``prefix + field name`` (e.g. ``"camera.width"``); raises ConfigError."""
+    for f in dataclasses.fields(obj):
+        rule = f.metadata.get("rule")
+        if rule is not None:
+            fn, args, kwargs = rule
+            fn(prefix + f.name, getattr(obj, f.name), *args, **kwargs)
 
 
 def _is_listlike(value: Any) -> bool:

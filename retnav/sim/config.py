@@ -12,6 +12,7 @@ from typing import Any
 
 from retnav import validate as check
 from retnav.errors import ConfigError
+from retnav.validate import spec
 
 EYE_KINDS = ("open_sky", "intact")
 DRIFT_KINDS = ("none", "random", "jumps", "custom")
@@ -195,31 +196,23 @@ class CameraConfig:
     the eye kind's optics (``eye.optics.mm_per_px`` at z = 0).
     """
 
-    width: int = 640
-    height: int = 480
-    height_mm: float = 150.0
-    focus_z_mm: float = 0.0
-    dof_blur_px_per_mm: float = 0.6
-    noise_std: float = 1.5
-    exposure: float = 1.3
-    noise_bank: int = 12
+    width: int = spec(640, check.integer, 32, 4096)
+    height: int = spec(480, check.integer, 32, 4096)
+    height_mm: float = spec(150.0, check.number, 30.0, 1000.0, unit=" mm")
+    focus_z_mm: float = spec(0.0, check.number, -10.0, 20.0, unit=" mm")
+    dof_blur_px_per_mm: float = spec(0.6, check.nonneg, " px/mm")
+    noise_std: float = spec(1.5, check.number, 0.0, 30.0, unit=" DN")
+    exposure: float = spec(1.3, check.number, 0.1, 4.0)
+    noise_bank: int = spec(12, check.integer, 1, 64)
     # A background built for an eye offset is reused, resampled, for offsets within this
     # (mm, each axis) of it, as the eye turns under load or drifts: 0.05 mm matches a rebuild
     # to < 1 DN mean (p99 <= 8 DN, the sensor noise 1.5) and halves a drifting period's
     # rendering; 0 = rebuilt for every new offset (retnav/sim/render.py).
-    background_reuse_mm: float = 0.05
+    background_reuse_mm: float = spec(0.05, check.number, 0.0, 0.2,
+                                      unit=" mm (0 = rebuild for every offset)")
 
     def validate(self, prefix: str = "camera.") -> None:
-        for name in ("width", "height"):
-            check.integer(f"{prefix}{name}", getattr(self, name), 32, 4096)
-        check.number(f"{prefix}height_mm", self.height_mm, 30.0, 1000.0, unit=" mm")
-        check.number(f"{prefix}focus_z_mm", self.focus_z_mm, -10.0, 20.0, unit=" mm")
-        check.nonneg(f"{prefix}dof_blur_px_per_mm", self.dof_blur_px_per_mm, " px/mm")
-        check.number(f"{prefix}noise_std", self.noise_std, 0.0, 30.0, unit=" DN")
-        check.number(f"{prefix}exposure", self.exposure, 0.1, 4.0)
-        check.integer(f"{prefix}noise_bank", self.noise_bank, 1, 64)
-        check.number(f"{prefix}background_reuse_mm", self.background_reuse_mm, 0.0, 0.2,
-                     unit=" mm (0 = rebuild for every offset)")
+        check.check_fields(self, prefix)
 
 
 @dataclass
@@ -227,31 +220,24 @@ class RobotConfig:
     """SHER-like tool-tip robot: limits, integration rate, encoder noise."""
 
     # limits (the MPC's and the safety supervisor's, one source)
-    v_max_mm_s: float = 3.0
-    w_max_rad_s: float = 0.3
-    a_max_mm_s2: float = 10.0
-    alpha_max_rad_s2: float = 1.0
+    v_max_mm_s: float = spec(3.0, check.positive, " mm/s")
+    w_max_rad_s: float = spec(0.3, check.positive, " rad/s")
+    a_max_mm_s2: float = spec(10.0, check.positive, " mm/s^2")
+    alpha_max_rad_s2: float = spec(1.0, check.positive, " rad/s^2")
     # rates: the world's sub-steps and the camera / control period
-    sim_rate_hz: float = 1000.0
-    control_rate_hz: float = 15.0
+    sim_rate_hz: float = spec(1000.0, check.number, 1000.0, 100000.0, unit=" Hz (>= 1 kHz)")
+    control_rate_hz: float = spec(15.0, check.number, 1.0, unit=" Hz")  # <= sim_rate_hz
     # the encoders, read by the loop through retnav.nav.sensors
-    encoder_noise_mm: float = 0.001
-    encoder_noise_rad: float = 0.0002
+    encoder_noise_mm: float = spec(0.001, check.nonneg, " mm")
+    encoder_noise_rad: float = spec(0.0002, check.nonneg, " rad")
     # the tool
-    needle_radius_mm: float = 0.05
-    bevel_length_mm: float = 0.25
+    needle_radius_mm: float = spec(0.05, check.number, 0.005, 0.5, unit=" mm")
+    bevel_length_mm: float = spec(0.25, check.number, 0.0, 2.0, unit=" mm")
 
     def validate(self, prefix: str = "robot.") -> None:
-        for name in ("v_max_mm_s", "w_max_rad_s", "a_max_mm_s2", "alpha_max_rad_s2"):
-            check.positive(f"{prefix}{name}", getattr(self, name))
-        check.number(f"{prefix}sim_rate_hz", self.sim_rate_hz,
-                     1000.0, 100000.0, unit=" Hz (>= 1 kHz)")
+        check.check_fields(self, prefix)
         check.number(f"{prefix}control_rate_hz", self.control_rate_hz,
-                     1.0, self.sim_rate_hz, unit=" Hz")
-        check.nonneg(f"{prefix}encoder_noise_mm", self.encoder_noise_mm, " mm")
-        check.nonneg(f"{prefix}encoder_noise_rad", self.encoder_noise_rad, " rad")
-        check.number(f"{prefix}needle_radius_mm", self.needle_radius_mm, 0.005, 0.5, unit=" mm")
-        check.number(f"{prefix}bevel_length_mm", self.bevel_length_mm, 0.0, 2.0, unit=" mm")
+                     1.0, self.sim_rate_hz, unit=" Hz (at most robot.sim_rate_hz)")
 
 
 @dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from retnav import validate as check
+from retnav.validate import spec
 
 
 @dataclass
@@ -30,34 +31,25 @@ class FlowConfig:
     """
 
     # where: the paper's window around the goal
-    roi_w: int = 300
-    roi_h: int = 160
-    margin_px: int = 48
+    roi_w: int = spec(300, check.integer, 1)
+    roi_h: int = spec(160, check.integer, 1)
+    margin_px: int = spec(48, check.integer, 1)
     # the corners and their flow (the fast path)
-    max_corners: int = 150
-    quality: float = 0.005
-    min_distance: int = 6
-    block_size: int = 7
-    win: int = 21
-    levels: int = 3
+    max_corners: int = spec(150, check.integer, 1)
+    quality: float = spec(0.005, check.positive)
+    min_distance: int = spec(6, check.integer, 1)
+    block_size: int = spec(7, check.integer, 1)
+    win: int = spec(21, check.integer, 1)
+    levels: int = spec(3, check.integer, 0)
     # which flows are believed
-    fb_max_px: float = 0.3
-    inlier_px: float = 0.6
-    min_points: int = 8
-    change_threshold: float = 12.0
+    fb_max_px: float = spec(0.3, check.positive, " px")
+    inlier_px: float = spec(0.6, check.positive, " px")
+    min_points: int = spec(8, check.integer, 1)
+    change_threshold: float = spec(12.0, check.number, 0.0, 255.0, unit=" grey levels")
     # when the fast path jumps: the global re-acquisition
-    max_step_px: float = 6.0
-    reacquire_size: int = 384
-    min_response: float = 0.08
+    max_step_px: float = spec(6.0, check.positive, " px")
+    reacquire_size: int = spec(384, check.integer, 32)
+    min_response: float = spec(0.08, check.number, 0.0, 1.0)
 
     def validate(self, prefix: str = "tracking.") -> None:
-        for name in ("roi_w", "roi_h", "max_corners", "min_distance", "block_size", "win",
-                     "min_points", "margin_px"):
-            check.integer(f"{prefix}{name}", getattr(self, name), lo=1)
-        check.positive(f"{prefix}max_step_px", self.max_step_px)
-        check.integer(f"{prefix}reacquire_size", self.reacquire_size, lo=32)
-        check.number(f"{prefix}min_response", self.min_response, 0.0, 1.0)
-        check.number(f"{prefix}change_threshold", self.change_threshold, 0.0, 255.0)
-        check.integer(f"{prefix}levels", self.levels, lo=0)
-        for name in ("quality", "fb_max_px", "inlier_px"):
-            check.positive(f"{prefix}{name}", getattr(self, name))
+        check.check_fields(self, prefix)

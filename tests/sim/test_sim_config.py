@@ -40,3 +40,33 @@ def test_a_force_added_key_the_schema_lacks_is_refused_by_name(name, override, k
 
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         load(name, [override])
+
+
+@pytest.mark.parametrize("schema, prefix", [
+    ("retnav.sim.config:CameraConfig", "camera."),
+    ("retnav.sim.config:RobotConfig", "robot."),
+    ("retnav.tracking.config:FlowConfig", "tracking."),
+])
+def test_every_declared_field_rule_names_its_field_and_refuses_a_bool(schema, prefix):
+    # Fields declared with retnav.validate.spec carry their rule: the defaults pass, and a
+    # bool (which Python counts as an int) or a huge negative value fails naming the field.
+    import dataclasses
+    import importlib
+
+    mod, _, name = schema.partition(":")
+    cls = getattr(importlib.import_module(mod), name)
+    cls().validate(prefix)
+    ruled = [f.name for f in dataclasses.fields(cls) if "rule" in f.metadata]
+    assert len(ruled) == len(dataclasses.fields(cls))  # every field has its rule
+    for field in ruled:
+        for bad in (True, -1e9):
+            with pytest.raises(ConfigError, match=rf"{prefix}{field}\b"):
+                cls(**{field: bad}).validate(prefix)
+
+
+def test_the_control_rate_may_not_exceed_the_simulation_rate():
+    from retnav.sim.config import RobotConfig
+
+    RobotConfig(control_rate_hz=1000.0, sim_rate_hz=1000.0).validate()
+    with pytest.raises(ConfigError, match=r"robot.control_rate_hz=2000.*robot.sim_rate_hz"):
+        RobotConfig(control_rate_hz=2000.0, sim_rate_hz=1000.0).validate()
