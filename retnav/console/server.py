@@ -67,21 +67,10 @@ def make_app(session: ConsoleSession, allowed_hosts: list[str] | None = None) ->
 
     async def action(request: Request) -> Response:
         name = request.path_params["name"]
-        if name not in POST_ACTIONS:
-            return JSONResponse({"error": f"unknown action {name!r}: "
-                                 + " | ".join(POST_ACTIONS)}, status_code=404)
-        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-        if ctype != "application/json":
-            return JSONResponse({"error": f"POST /api/{name} needs Content-Type: "
-                                 f"application/json, got {ctype or 'none'!r}"}, status_code=415)
-        raw = await request.body()
-        try:
-            args = json.loads(raw) if raw.strip() else {}
-        except json.JSONDecodeError as exc:
-            return JSONResponse({"error": f"the body is not JSON: {exc}"}, status_code=400)
-        if not isinstance(args, dict):
-            return JSONResponse({"error": f"the body must be a JSON object, got {args!r}"},
-                                status_code=400)
+        ctype = request.headers.get("content-type", "")
+        args, error, status = _action_args(name, ctype, await request.body())
+        if error is not None:
+            return JSONResponse({"error": error}, status_code=status)
         try:
             if name == "stop":
                 out = session.stop()
@@ -129,6 +118,25 @@ def make_app(session: ConsoleSession, allowed_hosts: list[str] | None = None) ->
 
         middleware.append(Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts))
     return Starlette(routes=routes, lifespan=lifespan, middleware=middleware)
+
+
+def _action_args(name: str, content_type: str, raw: bytes) -> tuple[dict, str | None, int]:
+    """A POST /api/{name}'s arguments from its Content-Type and body: (args, None, 200), or
+    ({}, the refusal's message, its HTTP status) for an unknown action, a body that is not
+    declared JSON (a plain cross-site form cannot declare it), or one that is not an object."""
+    if name not in POST_ACTIONS:
+        return {}, f"unknown action {name!r}: " + " | ".join(POST_ACTIONS), 404
+    ctype = content_type.split(";")[0].strip().lower()
+    if ctype != "application/json":
+        return {}, (f"POST /api/{name} needs Content-Type: application/json, "
+                    f"got {ctype or 'none'!r}"), 415
+    try:
+        args = json.loads(raw) if raw.strip() else {}
+    except json.JSONDecodeError as exc:
+        return {}, f"the body is not JSON: {exc}", 400
+    if not isinstance(args, dict):
+        return {}, f"the body must be a JSON object, got {args!r}", 400
+    return args, None, 200
 
 
 def free_port(host: str) -> int:

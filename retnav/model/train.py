@@ -63,11 +63,9 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         non-zero DDP ranks.
     """
     import lightning as L
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
     from lightning.pytorch.utilities import rank_zero_only
 
-    from retnav.data.dataset import RetinaDataModule
     from retnav.model.module import RetNavModule
 
     app.validate()
@@ -78,35 +76,10 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         write_run_files(out, app)
     L.seed_everything(app.seed, workers=True, verbose=False)
 
-    dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec(),
-                          input_spec=app.model.input_spec())
-    dm.setup("fit")
-    if app.model.light_cond and "light" not in dm.cache.arrays:
-        raise DataError(f"{app.data.cache_dir}: model.light_cond=true reads the cache's "
-                        "light.npy, which this cache lacks; prepare it again with this version "
-                        "(prepare.fovea_align=light), or set model.light_cond=false")
-    if len(dm.train_set) == 0:
-        raise DataError(f"{app.data.cache_dir}: no in-range training samples after the split")
+    dm = _datamodule(app)
     has_val = len(dm.val_set) > 0
-    log.info("%d training / %d validation samples from %s (%d trajectories)",
-             len(dm.train_set), len(dm.val_set), app.data.cache_dir,
-             dm.cache.manifest["n_trajectories"])
-
     module = RetNavModule(app.model)
-    best_cb = ModelCheckpoint(
-        dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=app.monitor if has_val else None,
-        mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
-    )
-    callbacks: list[Any] = [best_cb, LearningRateMonitor(logging_interval="step")]
-    if app.model.schedule == "time_cosine":
-        from retnav.model.schedule import TimeBudgetLR
-
-        callbacks.append(TimeBudgetLR(60.0 * float(app.max_time_min), app.model.warmup_frac,
-                                      app.model.min_lr_frac))
-    if app.checkpoint_every_n_steps:
-        callbacks.append(ModelCheckpoint(dirpath=ckpt_dir, filename="step", save_top_k=1,
-                                         every_n_train_steps=app.checkpoint_every_n_steps,
-                                         enable_version_counter=False))
+    best_cb, callbacks = _callbacks(app, ckpt_dir, has_val)
     kw = app.trainer.trainer_kwargs()
     if not has_val:
         kw["limit_val_batches"] = 0
@@ -134,6 +107,46 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         summary["artifact"] = str(export_run(app, best, dm.cache.manifest, summary["metrics"]))
     write_train_summary(out, summary)
     return summary
+
+
+def _datamodule(app: TrainApp) -> Any:
+    """The set-up data module, refused before any training when it cannot serve the model."""
+    from retnav.data.dataset import RetinaDataModule
+
+    dm = RetinaDataModule(app.data, image_size=app.model.input_size, bins=app.model.bin_spec(),
+                          input_spec=app.model.input_spec())
+    dm.setup("fit")
+    if app.model.light_cond and "light" not in dm.cache.arrays:
+        raise DataError(f"{app.data.cache_dir}: model.light_cond=true reads the cache's "
+                        "light.npy, which this cache lacks; prepare it again with this version "
+                        "(prepare.fovea_align=light), or set model.light_cond=false")
+    if len(dm.train_set) == 0:
+        raise DataError(f"{app.data.cache_dir}: no in-range training samples after the split")
+    log.info("%d training / %d validation samples from %s (%d trajectories)",
+             len(dm.train_set), len(dm.val_set), app.data.cache_dir,
+             dm.cache.manifest["n_trajectories"])
+    return dm
+
+
+def _callbacks(app: TrainApp, ckpt_dir: Path, has_val: bool) -> tuple[Any, list[Any]]:
+    """The best-checkpoint callback and all the run's callbacks (it among them)."""
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+
+    best_cb = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=app.monitor if has_val else None,
+        mode="min", save_top_k=1, save_last=True, auto_insert_metric_name=False,
+    )
+    callbacks: list[Any] = [best_cb, LearningRateMonitor(logging_interval="step")]
+    if app.model.schedule == "time_cosine":
+        from retnav.model.schedule import TimeBudgetLR
+
+        callbacks.append(TimeBudgetLR(60.0 * float(app.max_time_min), app.model.warmup_frac,
+                                      app.model.min_lr_frac))
+    if app.checkpoint_every_n_steps:
+        callbacks.append(ModelCheckpoint(dirpath=ckpt_dir, filename="step", save_top_k=1,
+                                         every_n_train_steps=app.checkpoint_every_n_steps,
+                                         enable_version_counter=False))
+    return best_cb, callbacks
 
 
 def _summary(app: TrainApp, trainer: Any, best: str, wall: float, out: Path,
