@@ -110,6 +110,19 @@ def factors(field: str, value: Any, hi: int = 16) -> list[int]:
     return [int(k) for k in vals]
 
 
+def tip_factors(field: str, value: Any, fovea: Any) -> list[int]:
+    """The tip-centred views' shrink factors: empty (no tip views), or increasing distinct
+    factors that are also in the fovea's ``fovea`` (they share its pyramid)."""
+    if _is_listlike(value) or isinstance(value, list | tuple):
+        if len(list(value)) == 0:
+            return []
+    vals = factors(field, value)
+    if not set(vals) <= set(fovea):
+        raise ConfigError(field, value, f"a subset of the fovea's factors {list(fovea)}, "
+                          "e.g. [1, 2], or [] for no tip-centred views")
+    return vals
+
+
 def interval(
     field: str,
     value: Any,

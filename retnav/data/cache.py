@@ -3,7 +3,8 @@
 Layout of a cache folder (memory-mappable ``.npy`` arrays plus a manifest)::
 
     images.npy    (N, S, S, 3) uint8 RGB, resized to the network input (input "frame"), or
-                  (N, K, S, S, 3) goal-centred views at K scales (input "fovea")
+                  (N, K, S, S, 3) goal-centred views at K scales (input "fovea"), then
+                  any tip-centred ones (``prepare.fovea_tip_factors``)
     goal_px.npy   (N, 2) float32 px (u right, v down) in the resized image ("frame") or in
                   the full-resolution frame ("fovea")
     d.npy         (N, 3) float32 mm, d = goal - tip, robot frame
@@ -44,7 +45,7 @@ from retnav.data.config import PrepareConfig
 from retnav.data.labels import bin_labels, trajectory_labels
 from retnav.data.mcap_io import iter_recordings, read_recording
 from retnav.data.transforms import (
-    fovea_views,
+    fovea_input,
     light_angle,
     light_geometry,
     resize_frame,
@@ -175,7 +176,8 @@ def _allocate(tmp: str, n: int, cfg: PrepareConfig) -> dict[str, np.ndarray]:
     """The cache's arrays for ``n`` samples: images memory-mapped in ``tmp``, the rest in
     memory (see the module docstring for shapes)."""
     s = cfg.image_size
-    img_shape = (len(cfg.fovea_factors), s, s, 3) if cfg.input == "fovea" else (s, s, 3)
+    k = len(cfg.fovea_factors) + len(cfg.fovea_tip_factors)
+    img_shape = (k, s, s, 3) if cfg.input == "fovea" else (s, s, 3)
     mm = np.lib.format.open_memmap
     return {
         "images": mm(os.path.join(tmp, "images.npy"), "w+", np.uint8, (n, *img_shape)),
@@ -211,6 +213,7 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
         angle = light_angle(goal, light_px_from_metadata(meta, p))
     # The network learns d in its views' frame; d.npy keeps the robot frame for scoring.
     idx, ok, report = bin_labels(d if angle is None else to_view_frame(d, angle), spec)
+    tip_c = _tip_centres(rec, keep, cfg, eye_seed)
     last, rgb = -1, None
     for i, src in enumerate(keep):  # sorted by frame: each frame is decoded once
         if src != last:
@@ -219,9 +222,10 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
                 raise DataError(f"{p}: frame {src} does not decode as {rec.fmt[src]}")
             rgb, last = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), src
         if fovea:
-            arr["images"][row + i] = fovea_views(
+            arr["images"][row + i] = fovea_input(
                 rgb, goal[i:i + 1], s, cfg.fovea_factors,
-                None if angle is None else angle[i:i + 1])[0]
+                None if angle is None else angle[i:i + 1],
+                cfg.fovea_tip_factors, None if tip_c is None else tip_c[i])[0]
         else:
             arr["images"][row + i] = resize_frame(rgb, s)
         if bar is not None and i % 50 == 49:
@@ -251,6 +255,18 @@ def _write_recording(p: str, rec: Any, n_planned: int, arr: dict[str, np.ndarray
         "_n_trajectories": int(inv.max()) + 1,
     }
     return source, report
+
+
+def _tip_centres(rec: Any, keep: np.ndarray, cfg: PrepareConfig, eye_seed: int
+                 ) -> np.ndarray | None:
+    """The tip views' centres (M, 2) px: each kept frame's recorded tip projection plus a
+    Gaussian calibration error of ``cfg.tip_jitter_px`` per axis (seeded by the eye), or
+    None without tip views."""
+    if not len(cfg.fovea_tip_factors):
+        return None
+    tip = np.array([rec.states[i]["tip_px"] for i in keep], np.float64).reshape(-1, 2)
+    rng = np.random.default_rng(np.random.SeedSequence([eye_seed, 0x71B5]))
+    return tip + rng.normal(0.0, cfg.tip_jitter_px, tip.shape)
 
 
 def _save_arrays(tmp: str, arr: dict[str, np.ndarray], row: int, n_total: int) -> None:

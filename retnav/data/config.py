@@ -68,16 +68,19 @@ class CollectConfig:
         return self.num_eyes if self.num_eyes is not None else PAPER_EYES[kind]
 
 
-def input_spec(kind: str, size: int, factors: list[int], align: str = "none"
-               ) -> dict[str, Any]:
+def input_spec(kind: str, size: int, factors: list[int], align: str = "none",
+               tip_factors: list[int] | tuple[int, ...] = ()) -> dict[str, Any]:
     """A cache's input as its manifest records it, and as a model expects it: ``{"kind":
     "frame", "size": S}`` or ``{"kind": "fovea", "size": S, "factors": [...]}``, with
-    ``"align": "light"`` for views turned so that the light falls along +u."""
+    ``"align": "light"`` for views turned so that the light falls along +u and
+    ``"tip_factors": [...]`` for the tip-centred views that follow the goal's."""
     if kind == "fovea":
         spec: dict[str, Any] = {"kind": "fovea", "size": int(size),
                                 "factors": [int(k) for k in factors]}
         if align != "none":
             spec["align"] = str(align)
+        if len(tip_factors):
+            spec["tip_factors"] = [int(k) for k in tip_factors]
         return spec
     return {"kind": "frame", "size": int(size)}
 
@@ -95,8 +98,12 @@ class PrepareConfig:
     (:func:`retnav.data.transforms.light_angle`; the pipe's pose comes from the recording's
     metadata, as a calibration gives it in navigation). ``far_stride``: keep every frame
     within ``far_mm`` of the goal and only every ``far_stride``-th one beyond (1 = all), so
-    the last millimetres, which navigation needs, weigh more. ``bins``: lower edges (mm) per
-    axis, bin width (mm) and counts, the paper's defaults.
+    the last millimetres, which navigation needs, weigh more. ``fovea_tip_factors``: views
+    also centred on the tip's pixel at these factors (a subset of ``fovea_factors``), after
+    the goal's; the recorded tip projection is moved by a Gaussian ``tip_jitter_px`` (px, per
+    sample and axis), the order of a hand-eye calibration's error, since navigation projects
+    the encoders' tip with the calibrated camera. ``bins``: lower edges (mm) per axis, bin
+    width (mm) and counts, the paper's defaults.
     """
 
     image_size: int = 128
@@ -111,6 +118,8 @@ class PrepareConfig:
     far_stride: int = 1
     cross_goals: int = 0
     cross_radius_mm: float = 2.5
+    fovea_tip_factors: list[int] = field(default_factory=list)
+    tip_jitter_px: float = 2.0
 
     def validate(self, prefix: str = "prepare.") -> None:
         check.integer(f"{prefix}image_size", self.image_size, 16, 1024)
@@ -132,10 +141,17 @@ class PrepareConfig:
         check.integer(f"{prefix}far_stride", self.far_stride, lo=1)
         check.integer(f"{prefix}cross_goals", self.cross_goals, 0, 16)
         check.positive(f"{prefix}cross_radius_mm", self.cross_radius_mm, " mm")
+        check.tip_factors(f"{prefix}fovea_tip_factors", self.fovea_tip_factors,
+                          self.fovea_factors)
+        if len(self.fovea_tip_factors) and self.input != "fovea":
+            raise ConfigError(f"{prefix}fovea_tip_factors", self.fovea_tip_factors,
+                              "[] unless prepare.input='fovea'")
+        check.number(f"{prefix}tip_jitter_px", self.tip_jitter_px, 0.0, 50.0, unit=" px")
 
     def input_spec(self) -> dict[str, Any]:
         """What the cache's ``images`` hold, as recorded in its manifest."""
-        return input_spec(self.input, self.image_size, self.fovea_factors, self.fovea_align)
+        return input_spec(self.input, self.image_size, self.fovea_factors, self.fovea_align,
+                          self.fovea_tip_factors)
 
     def bin_spec(self) -> Any:
         from retnav.data.bins import BinSpec

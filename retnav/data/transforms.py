@@ -289,3 +289,47 @@ def fovea_views(
                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                        borderMode=cv2.BORDER_REPLICATE)
     return out
+
+
+def fovea_input(
+    frame: np.ndarray | list[np.ndarray],
+    goal_px: np.ndarray,
+    size: int,
+    factors: tuple[int, ...] | list[int] = FOVEA_FACTORS,
+    angle: np.ndarray | None = None,
+    tip_factors: tuple[int, ...] | list[int] = (),
+    tip_px: np.ndarray | None = None,
+) -> np.ndarray:
+    """The fovea network's views: the goal-centred ones (:func:`fovea_views`) and, with
+    ``tip_factors``, views of the same frame centred on the tip's pixel.
+
+    Within the last millimetres the tip is often outside the finest goal-centred view, where
+    the gap between the tip and its shadow (the height) is read at full resolution; a view
+    centred on the tip keeps that gap at native scale wherever the tip is. Each goal's tip
+    views are turned by that goal's ``angle``, so that all its views share one frame.
+
+    Args:
+        frame, goal_px, size, factors, angle: as :func:`fovea_views`.
+        tip_factors: shrink factors of the tip views, a subset of ``factors``.
+        tip_px: (2,) px, the tip in the full-resolution frame (u right, v down); required
+            with ``tip_factors``.
+
+    Returns:
+        (N, K + M, size, size, 3) uint8 RGB: K = len(factors) goal views, then
+        M = len(tip_factors) tip views.
+    """
+    factors = _check_factors(factors)
+    levels = frame if isinstance(frame, list) else fovea_pyramid(frame, factors)
+    views = fovea_views(levels, goal_px, size, factors, angle)
+    if not len(tip_factors):
+        return views
+    tf = check.tip_factors("tip_factors", list(tip_factors), factors)
+    if tip_px is None:
+        raise DataError("fovea_input: tip views need the tip's pixel (tip_px)")
+    tip = np.asarray(tip_px, np.float64).reshape(-1)
+    if tip.shape != (2,) or not np.isfinite(tip).all():
+        raise ConfigError("tip_px", np.asarray(tip_px).tolist(), "two finite pixels (u, v)")
+    n = len(views)
+    tips = np.repeat(tip[None], n, axis=0)
+    tip_views = fovea_views([levels[factors.index(f)] for f in tf], tips, size, tf, angle)
+    return np.concatenate([views, tip_views], axis=1)

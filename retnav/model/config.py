@@ -78,6 +78,12 @@ class ModelConfig:
             between them), so the network need not guess how far the shadow moves per mm
             of height. Training reads the cache's ``light`` array; navigation computes it
             from the encoders' tip and the pipe's calibrated pose.
+        fovea_tip_factors: fovea only: views also centred on the tip's pixel at these
+            factors (a subset of ``fovea_factors``), after the goal's
+            (:func:`retnav.data.transforms.fovea_input`): the tip-shadow gap at native scale
+            wherever the tip is. Training reads them from the cache
+            (``prepare.fovea_tip_factors``); navigation projects the encoders' tip with the
+            calibrated camera.
         mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
             whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
             binary disc; the goal is quantised to whole pixels of the resized input).
@@ -126,6 +132,7 @@ class ModelConfig:
     fovea_factors: list[int] = field(default_factory=lambda: [1, 2, 4])
     fovea_align: str = "none"
     light_cond: bool = False
+    fovea_tip_factors: list[int] = field(default_factory=list)
     frame_hw: list[int] = field(default_factory=lambda: [480, 640])
 
     def input_spec(self) -> dict[str, Any]:
@@ -133,7 +140,12 @@ class ModelConfig:
         from retnav.data.config import input_spec
 
         return input_spec("fovea" if self.fusion == "fovea" else "frame", self.input_size,
-                          self.fovea_factors, self.fovea_align)
+                          self.fovea_factors, self.fovea_align, self.fovea_tip_factors)
+
+    @property
+    def n_views(self) -> int:
+        """Views per goal of a fovea network: the goal's and the tip's."""
+        return len(self.fovea_factors) + len(self.fovea_tip_factors)
 
     def validate(self) -> ModelConfig:
         """Check every field; raise :class:`ConfigError` on the first bad one. Returns self."""
@@ -173,6 +185,11 @@ class ModelConfig:
         if self.light_cond and self.fovea_align != "light":
             raise ConfigError("model.light_cond", self.light_cond,
                               "false unless model.fovea_align='light' (fusion 'fovea')")
+        check.tip_factors("model.fovea_tip_factors", self.fovea_tip_factors,
+                          self.fovea_factors)
+        if len(self.fovea_tip_factors) and self.fusion != "fovea":
+            raise ConfigError("model.fovea_tip_factors", self.fovea_tip_factors,
+                              "[] unless model.fusion='fovea'")
         hw = list(self.frame_hw)
         if len(hw) != 2 or not all(check.is_number(v) and isinstance(v, int) and v >= 16
                                    for v in hw):

@@ -135,7 +135,7 @@ def graph_input_shape(cfg: ModelConfig) -> list[Any]:
     ("n_goals", K, S, S, 3)."""
     s = cfg.input_size
     if cfg.fusion == "fovea":
-        return ["n_goals", len(cfg.fovea_factors), s, s, 3]
+        return ["n_goals", cfg.n_views, s, s, 3]
     return [1, s, s, 3]
 
 
@@ -148,7 +148,7 @@ def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]
     gen = torch.Generator().manual_seed(seed)
     s = cfg.input_size
     if cfg.fusion == "fovea":
-        k = len(cfg.fovea_factors)
+        k = cfg.n_views
         image = torch.randint(0, 256, (n, k, s, s, 3), dtype=torch.uint8, generator=gen)
         hw = torch.tensor([cfg.frame_hw[1] - 1, cfg.frame_hw[0] - 1], dtype=torch.float32)
         goals = torch.rand((n, 2), generator=gen) * hw
@@ -328,7 +328,8 @@ def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: An
         "input_size": cfg.input_size,
         "channel_order": CHANNEL_ORDER,
         "image": ("uint8 (N, K, S, S, 3) RGB goal-centred views at the shrink factors "
-                  "fovea.factors (retnav.data.transforms.fovea_views)" if fovea else
+                  "fovea.factors, then tip-centred ones at fovea.tip_factors "
+                  "(retnav.data.transforms.fovea_input)" if fovea else
                   "uint8 (1, S, S, 3) RGB, resized with cv2.INTER_AREA "
                   "(retnav.data.transforms.resize_frame)"),
         "goal_px_convention": "u right, v down, integer coordinates at pixel centres; "
@@ -336,7 +337,8 @@ def _sidecar(cfg: ModelConfig, cache_manifest_hash: str | None, vet: Any, s2: An
                                  "source -> resized: (g + 0.5) * S / (W, H) - 0.5"),
         "fovea": ({"factors": [int(k) for k in cfg.fovea_factors],
                    "frame_hw": [int(v) for v in cfg.frame_hw],
-                   "align": cfg.fovea_align, "light_cond": bool(cfg.light_cond)}
+                   "align": cfg.fovea_align, "light_cond": bool(cfg.light_cond),
+                   "tip_factors": [int(k) for k in cfg.fovea_tip_factors]}
                   if fovea else None),
         "normalisation": {"scale": 1.0 / 255.0, "mean": list(cfg.mean), "std": list(cfg.std)},
         "mask": {"kind": cfg.mask, "sigma_px": cfg.mask_sigma_px},
@@ -548,7 +550,7 @@ def _verify(pred: NetworkPredictor, model_path: Path) -> None:
     image = np.zeros((1, s, s, 3), dtype=np.uint8)
     goals = np.array([[0.5 * (s - 1), 0.5 * (s - 1)], [0.0, s - 1.0]], dtype=np.float32)
     if pred.fusion == "fovea":
-        image = np.zeros((2, len(pred.fovea_factors), s, s, 3), dtype=np.uint8)
+        image = np.zeros((2, pred.n_views, s, s, 3), dtype=np.uint8)
     light = np.zeros((2, 3), np.float32) if pred.light_cond else None
     try:
         out = pred.runner(image, goals, light)

@@ -134,7 +134,7 @@ class RetNavModule(L.LightningModule):
         img = batch["image"]
         s = self.net.input_size
         if self.cfg.fusion == "fovea":
-            k = len(self.cfg.fovea_factors)
+            k = self.cfg.n_views
             ok = img.ndim == 5 and tuple(img.shape[1:]) == (k, s, s, 3)
             want = f"uint8 (B, {k}, {s}, {s}, 3) fovea views"
         else:

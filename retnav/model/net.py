@@ -265,12 +265,13 @@ class FoveaNet(GoalNet):
     of every view, at sub-pixel precision. With ``light_cond`` three more constant planes
     hold the light pipe relative to the tip (``light`` (B, 3),
     :func:`retnav.data.transforms.light_geometry`), which sets how far the shadow moves per
-    mm of height.
+    mm of height. With ``fovea_tip_factors`` the views centred on the tip follow the goal's
+    (K counts both).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        self.n_levels: int = len(cfg.fovea_factors)
+        self.n_levels: int = cfg.n_views
         self.frame_h: float = float(cfg.frame_hw[0])
         self.frame_w: float = float(cfg.frame_hw[1])
         self.light_cond: bool = bool(cfg.light_cond)

@@ -19,8 +19,8 @@ from retnav.data.config import FOVEA_ALIGNS
 from retnav.data.transforms import (
     check_light_mm,
     check_light_px,
+    fovea_input,
     fovea_pyramid,
-    fovea_views,
     light_angle,
     light_geometry,
     resize_frame,
@@ -131,6 +131,34 @@ class NetworkPredictor:
         self.light_cond = bool(fov.get("light_cond", False))
         self.light_mm: np.ndarray | None = None
         self._tip: Callable[[], np.ndarray] | None = None
+        self.tip_factors: tuple[int, ...] = tuple(int(k) for k in fov.get("tip_factors", ()))
+        self._tip_px: Callable[[], np.ndarray] | None = None
+
+    @property
+    def n_views(self) -> int:
+        """Views per goal of a fovea artifact: the goal-centred ones, then the tip's."""
+        return len(self.fovea_factors) + len(self.tip_factors)
+
+    @property
+    def needs_tip_px(self) -> bool:
+        """Whether :meth:`predict` needs the tip's pixel (:meth:`set_tip_px_source`): an
+        artifact with tip-centred views (sidecar ``fovea.tip_factors``)."""
+        return bool(self.tip_factors)
+
+    def set_tip_px_source(self, tip_px: Callable[[], np.ndarray]) -> None:
+        """Where :meth:`predict` reads the tip's pixel (2,) px in the full frame, for the
+        tip-centred views: e.g. the encoders' tip projected by the calibrated camera,
+        ``lambda: sensors.camera.project(sensors.encoders()[0])``."""
+        self._tip_px = tip_px
+
+    def _tip_pixel(self) -> np.ndarray | None:
+        if not self.tip_factors:
+            return None
+        if self._tip_px is None:
+            raise DataError("this artifact has tip-centred views (fovea.tip_factors "
+                            f"{list(self.tip_factors)}): give the tip's pixel source first "
+                            "(NetworkPredictor.set_tip_px_source)")
+        return np.asarray(self._tip_px(), np.float64).reshape(-1)[:2]
 
     @property
     def needs_light(self) -> bool:
@@ -176,7 +204,7 @@ class NetworkPredictor:
         full-frame goal px -> (N, 3) d_mm and (N, 3) std_mm, float64, robot frame. A
         light-aligned artifact needs the views' turn ``angle`` (N,) rad, a light-conditioned
         one ``light`` (N, 3) (:func:`light_geometry`)."""
-        s, k = self.input_size, len(self.fovea_factors)
+        s, k = self.input_size, self.n_views
         g = np.ascontiguousarray(goal_px, dtype=np.float32).reshape(-1, 2)
         if views.shape != (len(g), k, s, s, 3) or views.dtype != np.uint8:
             raise DataError(f"fovea views have shape {views.shape}, dtype {views.dtype}; "
@@ -245,7 +273,8 @@ class NetworkPredictor:
                                     "tip first (NetworkPredictor.set_light_px)")
                 angle = light_angle(g, self.light_px)
             pyr = fovea_pyramid(image, self.fovea_factors)
-            views = fovea_views(pyr, g, self.input_size, self.fovea_factors, angle)
+            views = fovea_input(pyr, g, self.input_size, self.fovea_factors, angle,
+                                self.tip_factors, self._tip_pixel())
             return self.predict_views(views, g, angle, self.light_input(len(g)))
         small = resize_frame(image, self.input_size)
         gs = scale_goal_px(g, image.shape[:2], self.input_size)

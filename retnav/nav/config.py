@@ -363,16 +363,22 @@ class SensorsConfig:
             tip, drawn per trial in a random direction; read only by light-aligned networks
             (``Sensors.light_px``). The pipe's tip is located once per eye, e.g. by touching
             it with the tool or by its reflex in the image: of the order of 0.5 mm.
+        tip_px_error_px: [low, high] size (px) of the error of the tip's projection into
+            the frame (the robot-to-camera calibration), drawn per trial in a random
+            direction; read only by networks with tip-centred views (``Sensors.tip_px``).
+            1-3 px is 0.025-0.075 mm at the open-sky scale, a good hand-eye calibration.
     """
 
     rcm_error_mm: list[float] = field(default_factory=lambda: [0.1, 0.3])
     velocity_blend: float = 0.9
     rcm_force_gain: float = 0.3
     light_error_mm: list[float] = field(default_factory=lambda: [0.2, 0.5])
+    tip_px_error_px: list[float] = field(default_factory=lambda: [1.0, 3.0])
 
     def validate(self, prefix: str = "sensors.") -> None:
         interval(f"{prefix}rcm_error_mm", self.rcm_error_mm, 0.0, 2.0, unit=" mm")
         interval(f"{prefix}light_error_mm", self.light_error_mm, 0.0, 5.0, unit=" mm")
+        interval(f"{prefix}tip_px_error_px", self.tip_px_error_px, 0.0, 50.0, unit=" px")
         number(f"{prefix}velocity_blend", self.velocity_blend, 0.0, 1.0, hi_open=True)
         number(f"{prefix}rcm_force_gain", self.rcm_force_gain, 0.0, 1.0)
 

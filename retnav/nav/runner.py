@@ -21,7 +21,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,19 @@ TRIAL_FIELDS = (
     "median_loop_ms",
     "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
+
+
+def _calibrate(predictor: Any, sensors: Sensors) -> None:
+    """Hand a network predictor what it reads by calibration: the light pipe's pose, the
+    encoders' tip and the tip's projection into the frame (each only if the artifact needs
+    it)."""
+    if getattr(predictor, "needs_light", False):
+        predictor.set_light_px(sensors.light_px())
+    if getattr(predictor, "needs_tip", False):
+        predictor.set_light_mm(sensors.light_mm())
+        predictor.set_tip_source(lambda: sensors.encoders()[0])
+    if getattr(predictor, "needs_tip_px", False):
+        predictor.set_tip_px_source(sensors.tip_px)
 
 
 @dataclass
@@ -366,21 +379,10 @@ class Navigator:
             trace.clearance_mm.append(info.clearance_mm)
 
         inj = FaultInjector(app.faults, trial) if app.faults.kind != "none" else None
-        rng = np.random.default_rng(10_000 + trial)
-        lrng = np.random.default_rng([20_000, trial])  # its own stream: the other draws stay
-        kw: dict[str, Any] = dict(noise=app.noise, on_step=score,
-                                  rcm_error_mm=float(rng.uniform(*app.sensors.rcm_error_mm)),
-                                  rng=rng, velocity_blend=app.sensors.velocity_blend,
-                                  light_error_mm=float(lrng.uniform(*app.sensors.light_error_mm)),
-                                  light_rng=lrng)
-        sensors = Sensors(w, **kw) if inj is None else FaultySensors(w, injector=inj, **kw)
+        sensors = self._sensors(trial, score, inj)
         sensors.start()
         predictor = predictor if predictor is not None else self.predictor_for_trial(trial)
-        if getattr(predictor, "needs_light", False):
-            predictor.set_light_px(sensors.light_px())
-        if getattr(predictor, "needs_tip", False):
-            predictor.set_light_mm(sensors.light_mm())
-            predictor.set_tip_source(lambda: sensors.encoders()[0])
+        _calibrate(predictor, sensors)
         if inj is not None:
             inj.apply_to_stage(w.stage)
             predictor = FaultyPredictor(predictor, inj, lambda: sensors.time_s)
@@ -420,6 +422,23 @@ class Navigator:
         periods = control_periods(sensors, loop, frame, goal_px.copy(), pr.max_duration_s,
                                   need_frame)
         return TrialRun(res, trace, sensors, loop, ctrl, periods, forces, goal_eye, inj)
+
+    def _sensors(self, trial: int, score: Callable[[Any], None],
+                 inj: FaultInjector | None) -> Sensors:
+        """The trial's sensor boundary, with its calibration errors drawn per trial."""
+        app = self.app
+        rng = np.random.default_rng(10_000 + trial)
+        # the calibrations' own streams: adding one leaves the other draws as they were
+        lrng = np.random.default_rng([20_000, trial])
+        trng = np.random.default_rng([30_000, trial])
+        kw: dict[str, Any] = dict(
+            noise=app.noise, on_step=score,
+            rcm_error_mm=float(rng.uniform(*app.sensors.rcm_error_mm)), rng=rng,
+            velocity_blend=app.sensors.velocity_blend,
+            light_error_mm=float(lrng.uniform(*app.sensors.light_error_mm)), light_rng=lrng,
+            tip_px_error_px=float(trng.uniform(*app.sensors.tip_px_error_px)), tip_rng=trng)
+        return Sensors(self.world, **kw) if inj is None else \
+            FaultySensors(self.world, injector=inj, **kw)
 
     def finish(self, run: TrialRun, cmd: Any) -> None:
         """Score a trial that :meth:`begin` set up, from the world's truth, after its last

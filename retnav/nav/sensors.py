@@ -100,19 +100,25 @@ class Sensors:
         light_error_mm: size (mm) of the error of the light pipe's calibrated tip, in a
             random direction drawn once per :class:`Sensors` (one trial) from ``light_rng``
             (its own stream, so that it does not change the other draws).
+        tip_px_error_px: size (px) of the error of the tip's projection (the robot-to-camera
+            calibration), in a random image direction drawn once per :class:`Sensors` from
+            ``tip_rng`` (its own stream).
     """
 
     def __init__(self, world: World, noise: bool = True,
                  on_step: Callable[[StepInfo], None] | None = None,
                  rcm_error_mm: float = 0.0, rng: np.random.Generator | None = None,
                  velocity_blend: float = 0.9, light_error_mm: float = 0.0,
-                 light_rng: np.random.Generator | None = None) -> None:
+                 light_rng: np.random.Generator | None = None, tip_px_error_px: float = 0.0,
+                 tip_rng: np.random.Generator | None = None) -> None:
         self._world = world
         self._noise = bool(noise)
         self._on_step = on_step
         self._rcm_error = float(rcm_error_mm)
         v = (light_rng or np.random.default_rng(1)).normal(size=3)
         self._light_err = float(light_error_mm) * v / np.linalg.norm(v)
+        a = (tip_rng or np.random.default_rng(2)).uniform(0.0, 2.0 * np.pi)
+        self._tip_px_err = float(tip_px_error_px) * np.array([np.cos(a), np.sin(a)])
         self._rng = rng or np.random.default_rng(0)
         self._vel = VelocityEstimator(world.robot.period, velocity_blend, world.robot.cfg)
         self._reading: tuple[np.ndarray, np.ndarray] | None = None
@@ -152,6 +158,11 @@ class Sensors:
         :meth:`light_px`, which projects this point)."""
         w = self._world
         return np.asarray(w.eye.light_pos + w.offset + self._light_err, float).copy()
+
+    def tip_px(self) -> np.ndarray:
+        """The tip (2,) px in the frame: this period's encoder tip projected by the
+        calibrated camera, plus the calibration's error (constant over a trial)."""
+        return self.camera.project(self.encoders()[0][None])[0] + self._tip_px_err
 
     @property
     def time_s(self) -> float:

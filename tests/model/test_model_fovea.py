@@ -253,6 +253,67 @@ def test_light_conditioned_artifact_reads_the_pipe_and_the_encoders_tip(tmp_path
         pred.set_light_mm(np.array([1.0, 2.0]))
 
 
+@pytest.mark.parametrize("angle", [0.0, 0.9])
+def test_tip_views_centre_on_the_tip_subpixel_turned_as_the_goal_views(angle: float) -> None:
+    from retnav.data.transforms import fovea_input
+
+    s, goal, tip = 48, np.array([[320.25, 240.5]]), np.array([281.7, 263.35])
+    frame = _blob(*tip)
+    a = np.array([angle])
+    views = fovea_input(frame, goal, s, (1, 2, 4), a, (1, 2), tip)
+    assert views.shape == (1, 5, s, s, 3)
+    assert np.array_equal(views[:, :3], fovea_views(frame, goal, s, (1, 2, 4), a))
+    for k in (3, 4):  # the tip views: the marker at their centre, sub-pixel
+        c = _centroid(views[0, k, :, :, 0])
+        assert np.allclose(c, (s - 1) / 2, atol=0.03), (k, c)
+    # the goal's finest view shows the tip at its offset turned by -angle
+    q = tip - goal[0]
+    co, si = math.cos(angle), math.sin(angle)
+    want = np.array([co * q[0] + si * q[1], -si * q[0] + co * q[1]])
+    c = _centroid(views[0, 2, :, :, 0]) - (s - 1) / 2
+    assert np.allclose(c, want / 4, atol=0.05), c
+    with pytest.raises(ConfigError, match="tip_factors"):
+        fovea_input(frame, goal, s, (1, 2, 4), a, (1, 3), tip)
+    with pytest.raises(DataError, match="tip_px"):
+        fovea_input(frame, goal, s, (1, 2, 4), a, (1,), None)
+    with pytest.raises(ConfigError, match="fovea_tip_factors"):
+        ModelConfig(fusion="fovea", fovea_tip_factors=[8]).validate()
+    with pytest.raises(ConfigError, match="fovea_tip_factors"):
+        ModelConfig(fusion="early", fovea_factors=[1], fovea_tip_factors=[1]).validate()
+
+
+def test_tip_view_artifact_reads_the_tip_pixel_source(tmp_path) -> None:
+    from retnav.data.transforms import fovea_input
+    from retnav.model.export import export_model, load_predictor, read_sidecar
+    from retnav.model.module import RetNavModule
+
+    cfg = ModelConfig(fusion="fovea", input_size=32, fovea_align="light",
+                      fovea_tip_factors=[1, 2])
+    module = RetNavModule(cfg).eval()
+    art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
+    meta = read_sidecar(art)
+    assert meta["fovea"]["tip_factors"] == [1, 2] and meta["inputs"]["image"][1] == 5
+    assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
+    frame = np.random.default_rng(2).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    goals = np.array([[320.0, 240.0], [100.5, 50.25]])
+    tip = [np.array([330.5, 250.25])]
+    pred = load_predictor(art)
+    assert pred.needs_tip_px and pred.n_views == 5
+    pred.set_light_px(np.array([600.0, 200.0]))
+    with pytest.raises(DataError, match="set_tip_px_source"):
+        pred.predict(frame, goals)
+    pred.set_tip_px_source(lambda: tip[0])
+    d, _ = pred.predict(frame, goals)
+    a = light_angle(goals, pred.light_px)
+    with torch.no_grad():
+        ref, _ = module.predict_mm(
+            torch.from_numpy(fovea_input(frame, goals, 32, (1, 2, 4), a, (1, 2), tip[0])),
+            torch.from_numpy(goals).float())
+    assert np.allclose(d, to_view_frame(ref.numpy(), a, inverse=True), atol=1e-4)
+    tip[0] = np.array([200.0, 300.0])  # the tip moved: the answer reads the new pixel
+    assert not np.allclose(pred.predict(frame, goals)[0], d)
+
+
 def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
     from retnav.model.export import export_model, load_predictor, read_sidecar
     from retnav.model.module import RetNavModule
@@ -262,7 +323,7 @@ def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
     art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
     meta = read_sidecar(art)
     assert meta["fovea"] == {"factors": [1, 2, 4], "frame_hw": [480, 640], "align": "none",
-                            "light_cond": False}
+                            "light_cond": False, "tip_factors": []}
     assert meta["inputs"]["image"] == ["n_goals", 3, 32, 32, 3]
     assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
     frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
@@ -319,12 +380,15 @@ def tiny_fovea_cache(request, tmp_path_factory):
 
     kind = request.param
     out = tmp_path_factory.mktemp(f"fovea_{kind}")
+    # the intact kind's cache also holds a view centred on the tip (exactly: no jitter)
+    tip = ["prepare.fovea_tip_factors=[1]", "prepare.tip_jitter_px=0"] if kind == "intact" \
+        else []
     app = load("collect", [f"eye={kind}", "eye.seed=3", "collect.num_eyes=2",
                            "collect.trajectories_per_eye=3", "collect.workers=1",
                            "collect.progress=false", "collect.speed_mm_s=[3.0,5.0]",
                            "prepare.image_size=32", "prepare.progress=false",
                            "prepare.input=fovea", "prepare.far_stride=2",
-                           "prepare.fovea_align=light"])
+                           "prepare.fovea_align=light", *tip])
     collect(app.world_config(), app.collect, str(out), app.eye.seed)
     manifest = prepare_cache(str(out / kind), str(out / "cache"), app.prepare)
     return kind, out / "cache", manifest
@@ -334,11 +398,12 @@ def test_fovea_cache_layout(tiny_fovea_cache) -> None:
     from retnav.data.cache import load_cache
 
     kind, path, manifest = tiny_fovea_cache
+    tip = kind == "intact"
     assert manifest["input"] == {"kind": "fovea", "size": 32, "factors": [1, 2, 4],
-                                 "align": "light"}
+                                 "align": "light", **({"tip_factors": [1]} if tip else {})}
     cache = load_cache(str(path), input_spec=manifest["input"])
     imgs, d = cache.arrays["images"], cache.arrays["d"]
-    assert imgs.shape[1:] == (3, 32, 32, 3)
+    assert imgs.shape[1:] == (4 if tip else 3, 32, 32, 3)
     # far_stride=2 thinned the frames beyond 3 mm only.
     r = np.linalg.norm(d, axis=1)
     assert (r < 3.0).sum() > 0 and len(r) < sum(s["n_frames"] for s in manifest["sources"]) * 2
@@ -362,6 +427,20 @@ def test_fovea_cache_layout(tiny_fovea_cache) -> None:
     assert light.shape == (src["n_frames"], 3) and dist.max() < 1e-6
     with pytest.raises(DataError, match="input"):
         load_cache(str(path), input_spec={"kind": "frame", "size": 32})
+    if tip:  # the first row's views: the goal's, then one centred on the recorded tip
+        import cv2
+
+        from retnav.data.cache import _labels, _sample_plan
+        from retnav.data.transforms import fovea_input
+
+        rec = read_recording(src["path"], with_images=True)
+        keep, _, goal = _sample_plan(_labels(src["path"], rec), load(
+            "collect", ["prepare.fovea_tip_factors=[1]", "prepare.input=fovea"]).prepare, rec)
+        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(rec.images[keep[0]], np.uint8),
+                                        cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        want = fovea_input(rgb, goal[:1], 32, (1, 2, 4), a[:1], (1,),
+                           rec.states[keep[0]]["tip_px"])
+        assert np.array_equal(imgs[0], want[0])
 
 
 def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -> None:
@@ -372,17 +451,19 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
 
     kind, cache, _ = tiny_fovea_cache
     run = tmp_path / "run"
-    # the intact kind's network also reads the light pipe's geometry (model.light_cond)
+    # the intact kind's network also reads the light pipe's geometry (model.light_cond) and
+    # a view centred on the tip
     light_cond = kind == "intact"
     app = load("train", [f"data.cache_dir={cache}", f"output_dir={run}", "model=resnet18_fovea",
                          "model.input_size=32", "model.fovea_align=light",
                          f"model.light_cond={str(light_cond).lower()}",
+                         f"model.fovea_tip_factors={'[1]' if light_cond else '[]'}",
                          "trainer.max_epochs=1",
                          "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
                          "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
     s = train_export_evaluate(app)
     pred = load_predictor(s["artifact"])
-    assert pred.fusion == "fovea" and pred.needs_tip == light_cond
+    assert pred.fusion == "fovea" and pred.needs_tip == light_cond == pred.needs_tip_px
     if light_cond:  # a cache from before light.npy is refused before training, saying why
         import shutil
 
@@ -390,7 +471,8 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
         shutil.copytree(cache, old, ignore=shutil.ignore_patterns("light.npy"))
         bad = load("train", [f"data.cache_dir={old}", f"output_dir={tmp_path / 'bad'}",
                              "model=resnet18_fovea", "model.input_size=32",
-                             "model.fovea_align=light", "model.light_cond=true"])
+                             "model.fovea_align=light", "model.light_cond=true",
+                             "model.fovea_tip_factors=[1]"])
         with pytest.raises(DataError, match="light.npy"):
             train_export_evaluate(bad)
     assert (run / "eval" / "errors.csv").is_file()
@@ -399,6 +481,9 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     if light_cond:
         pred.set_light_mm(np.array([6.0, 2.0, 7.0]))
         pred.set_tip_source(lambda: np.array([0.0, 0.0, 3.0]))
+        with pytest.raises(DataError, match="set_tip_px_source"):
+            pred.predict(frame, np.array([[320.0, 240.0]]))
+        pred.set_tip_px_source(lambda: np.array([300.0, 250.0]))
     d, _ = pred.predict(frame, np.array([[320.0, 240.0]]))
     assert d.shape == (1, 3) and np.isfinite(d).all()
     from retnav.nav.runner import run_protocol
