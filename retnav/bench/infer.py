@@ -3,7 +3,8 @@
 Measures the full :class:`retnav.model.predictor.NetworkPredictor` path (resize of a
 full-resolution frame or the fovea's crops, goal scaling, one batched forward, decoding) for an
 untrained network, for the fovea (the CPU recipe's network: 64 px views at x1, x2, x4, x8,
-turned to the light; the headline), the
+turned to the light; the headline), the fovea with the light's planes and views at x1, x2
+centred on the tip (``fovea_tip_*``: ``model.light_cond``, ``model.fovea_tip_factors``), the
 paper's early fusion and the late fusion (128 px), and for each backend:
 
 * ``torch`` - the eager PyTorch graph (no export);
@@ -36,7 +37,8 @@ GOAL_BATCH1_MS = 15.0
 GOAL_GEOMETRY_BATCH_S = 1.0
 FOVEA_SIZE = 64
 FOVEA_FACTORS = [1, 2, 4, 8]
-FUSIONS = ("fovea", "early", "late")
+TIP_FACTORS = [1, 2]
+VARIANTS = ("fovea", "fovea_tip", "early", "late")
 
 
 def _median_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> float:
@@ -65,17 +67,32 @@ def _eager_predictor(module: RetNavModule) -> NetworkPredictor:
             "fusion": cfg.fusion, "fovea": {"factors": list(cfg.fovea_factors),
                                             "frame_hw": list(cfg.frame_hw),
                                             "align": cfg.fovea_align,
-                                            "light_cond": cfg.light_cond}}
+                                            "light_cond": cfg.light_cond,
+                                            "tip_factors": list(cfg.fovea_tip_factors)}}
     return NetworkPredictor(run, meta, max_batch=256)
 
 
-def _model_config(fusion: str, size: int, src_hw: tuple[int, int]) -> ModelConfig:
-    if fusion == "fovea":
-        # The CPU recipe's fovea (configs/experiment/cpu_small.yaml).
+def _model_config(variant: str, size: int, src_hw: tuple[int, int]) -> ModelConfig:
+    if variant.startswith("fovea"):
+        # The CPU recipe's fovea (configs/experiment/cpu_small.yaml), with or without the
+        # light's planes and the tip's views.
+        tip = variant == "fovea_tip"
         return ModelConfig(fusion="fovea", input_size=FOVEA_SIZE if size > 32 else size,
                            fovea_factors=list(FOVEA_FACTORS), fovea_align="light",
+                           light_cond=tip, fovea_tip_factors=TIP_FACTORS if tip else [],
                            frame_hw=list(src_hw))
-    return ModelConfig(fusion=fusion, input_size=size)
+    return ModelConfig(fusion=variant, input_size=size)
+
+
+def _calibrate(pred: NetworkPredictor, h: int, w: int) -> None:
+    """What navigation hands over by calibration, at plausible places."""
+    if pred.needs_light:  # the light pipe off the frame's right edge
+        pred.set_light_px(np.array([1.2 * w, 0.4 * h]))
+    if pred.needs_tip:
+        pred.set_light_mm(np.array([6.0, 2.0, 7.0]))
+        pred.set_tip_source(lambda: np.array([0.5, -0.3, 2.0]))
+    if pred.needs_tip_px:
+        pred.set_tip_px_source(lambda: np.array([0.45 * w, 0.55 * h]))
 
 
 def run(small: bool = False) -> list[dict]:
@@ -104,7 +121,7 @@ def run(small: bool = False) -> list[dict]:
     }
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
-        for fusion in FUSIONS:
+        for fusion in VARIANTS:
             module = RetNavModule(_model_config(fusion, size, src_hw)).eval()
             preds: dict[str, NetworkPredictor] = {"torch": _eager_predictor(module)}
             if "torchscript" in backends or "onnx" in backends:
@@ -113,8 +130,7 @@ def run(small: bool = False) -> list[dict]:
                     if b != "torch":
                         preds[b] = load_predictor(art, backend=b)
             for b, pred in preds.items():
-                if pred.needs_light:  # the light pipe off the frame's right edge
-                    pred.set_light_px(np.array([1.2 * w, 0.4 * h]))
+                _calibrate(pred, h, w)
                 b1 = _median_s(lambda p=pred: p.predict(frame, one), 3 if small else 30)
                 per_goal = fusion != "late"  # one backbone pass per goal
                 reps = 1 if small else (3 if per_goal else 10)
@@ -127,6 +143,8 @@ def run(small: bool = False) -> list[dict]:
     row["batch1_ms"] = row[f"fovea_{headline}_batch1_ms"]
     row["geometry_batch_s"] = row[f"fovea_{headline}_geometry_batch_s"]
     row["fovea_input_size"] = FOVEA_SIZE if size > 32 else size
+    row["batch1_fovea_tip_ms"] = row[f"fovea_tip_{headline}_batch1_ms"]
+    row["geometry_batch_fovea_tip_s"] = row[f"fovea_tip_{headline}_geometry_batch_s"]
     row["batch1_early_fusion_ms"] = row[f"early_{headline}_batch1_ms"]
     row["geometry_batch_early_fusion_s"] = row[f"early_{headline}_geometry_batch_s"]
     row["batch1_late_fusion_ms"] = row[f"late_{headline}_batch1_ms"]

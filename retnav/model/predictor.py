@@ -148,7 +148,7 @@ class NetworkPredictor:
     def set_tip_px_source(self, tip_px: Callable[[], np.ndarray]) -> None:
         """Where :meth:`predict` reads the tip's pixel (2,) px in the full frame, for the
         tip-centred views: e.g. the encoders' tip projected by the calibrated camera,
-        ``lambda: sensors.camera.project(sensors.encoders()[0])``."""
+        ``Sensors.tip_px``."""
         self._tip_px = tip_px
 
     def _tip_pixel(self) -> np.ndarray | None:
@@ -158,7 +158,11 @@ class NetworkPredictor:
             raise DataError("this artifact has tip-centred views (fovea.tip_factors "
                             f"{list(self.tip_factors)}): give the tip's pixel source first "
                             "(NetworkPredictor.set_tip_px_source)")
-        return np.asarray(self._tip_px(), np.float64).reshape(-1)[:2]
+        px = np.asarray(self._tip_px(), np.float64)
+        if px.shape != (2,) or not np.isfinite(px).all():
+            raise DataError(f"the tip's pixel source gave {px!r}: expected (2,) finite px "
+                            "(u, v) in the full frame")
+        return px
 
     @property
     def needs_light(self) -> bool:

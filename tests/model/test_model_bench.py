@@ -34,6 +34,8 @@ def test_infer_small_reports_both_fusions() -> None:
     assert row["geometry_batch_early_fusion_s"] == row["early_torch_geometry_batch_s"]
     assert row["batch1_late_fusion_ms"] == row["late_torch_batch1_ms"]
     assert row["geometry_batch_s"] == row["fovea_torch_geometry_batch_s"]
+    assert row["batch1_fovea_tip_ms"] == row["fovea_tip_torch_batch1_ms"]
+    assert _positive(row["geometry_batch_fovea_tip_s"])
     # units: 200 per-goal forwards (s) take longer than one (ms)
     assert row["geometry_batch_s"] * 1e3 > row["batch1_ms"]
     assert row["goal_batch1_ms"] == 15.0 and row["goal_geometry_batch_s"] == 1.0

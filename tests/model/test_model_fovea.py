@@ -312,6 +312,9 @@ def test_tip_view_artifact_reads_the_tip_pixel_source(tmp_path) -> None:
     assert np.allclose(d, to_view_frame(ref.numpy(), a, inverse=True), atol=1e-4)
     tip[0] = np.array([200.0, 300.0])  # the tip moved: the answer reads the new pixel
     assert not np.allclose(pred.predict(frame, goals)[0], d)
+    tip[0] = np.array([200.0, 300.0, 1.0])  # a 3-D point is not a pixel
+    with pytest.raises(DataError, match=r"expected \(2,\) finite px"):
+        pred.predict(frame, goals)
 
 
 def test_fovea_export_parity_and_mismatched_artifacts(tmp_path) -> None:
