@@ -56,12 +56,16 @@ bench: $(STAMP)
 
 # The CPU recipe (README): per eye kind, record 12 eyes x 100 trajectories (light pipe pose
 # drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
-# build the light-aligned fovea cache with cross-goal samples, train the fovea network for
-# 55 min, export and evaluate.
+# build the light-aligned fovea cache with cross-goal samples (open sky: and views at x1, x2
+# centred on the tip), train the fovea network for 55 min, export and evaluate.
 # `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
 REC := data/cpu_small/rec
 PREP := prepare.input=fovea prepare.image_size=64 'prepare.fovea_factors=[1,2,4,8]' \
 	prepare.fovea_align=light prepare.far_stride=2 prepare.cross_goals=1 prepare.progress=false
+# The tip's views help the open-sky network and cost the intact one its landings (its depth
+# far from the goal, where the geometry step looks, is biased: docs/perception.md).
+PREP_OPEN_SKY := $(PREP) 'prepare.fovea_tip_factors=[1,2]'
+PREP_INTACT := $(PREP)
 cpu-recipe: cpu-recipe-open-sky cpu-recipe-intact
 
 cpu-recipe-open-sky: $(STAMP)
@@ -70,7 +74,7 @@ cpu-recipe-open-sky: $(STAMP)
 	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[45.0,55.0]' output_dir=$(REC)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/open_sky \
-		output_dir=data/cpu_small/cache/open_sky $(PREP)
+		output_dir=data/cpu_small/cache/open_sky $(PREP_OPEN_SKY)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small
 
 cpu-recipe-intact: $(STAMP)
@@ -79,7 +83,7 @@ cpu-recipe-intact: $(STAMP)
 	$(VENV)/bin/retnav-collect eye=intact eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[225.0,235.0]' output_dir=$(REC)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/intact \
-		output_dir=data/cpu_small/cache/intact $(PREP)
+		output_dir=data/cpu_small/cache/intact $(PREP_INTACT)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small_intact
 
 # The paper's Table I and force studies in simulation (oracle by default; ARTIFACT=... for a net).

@@ -17,6 +17,15 @@ import cv2
 import numpy as np
 
 HEIGHTS_MM = (2.0, 0.5, 0.05)
+# The CPU recipe's input (Makefile PREP, configs/experiment/cpu_small.yaml), on fewer eyes:
+# the cache's views and the network's must agree (tests/model/test_model_config.py).
+DEMO_PREPARE = ("prepare.input=fovea", "prepare.image_size=64",
+                "prepare.fovea_factors=[1,2,4,8]", "prepare.fovea_align=light",
+                "prepare.fovea_tip_factors=[1,2]", "prepare.far_stride=2",
+                "prepare.cross_goals=1")
+DEMO_MODEL = ("model.input_size=64", "model.fovea_factors=[1,2,4,8]",
+              "model.fovea_align=light", "model.fovea_tip_factors=[1,2]",
+              "model.light_cond=true")
 
 logger = logging.getLogger(__name__)
 
@@ -88,9 +97,7 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
     rec = os.path.join(out_dir, "recordings")
     app = load("collect", ["eye=open_sky", "eye.seed=100", "collect.num_eyes=2",
                            "collect.trajectories_per_eye=10", f"output_dir={rec}", "stage=all",
-                           "collect.workers=2", "prepare.input=fovea", "prepare.image_size=64",
-                           "prepare.fovea_factors=[1,2,4,8]", "prepare.fovea_align=light",
-                           "prepare.far_stride=2", "prepare.cross_goals=1"])
+                           "collect.workers=2", *DEMO_PREPARE])
     got = run_collect(app)
     paths["recordings"] = os.path.join(rec, "open_sky")
     paths["cache"] = got["cache"]
@@ -100,9 +107,7 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
               "evaluating it by distance group")
     run_dir = os.path.join(out_dir, "run")
     tr = load("train", [f"data.cache_dir={got['cache']}", f"output_dir={run_dir}",
-                        "model=resnet18_fovea", "model.schedule=time_cosine",
-                        "model.input_size=64", "model.fovea_factors=[1,2,4,8]",
-                        "model.fovea_align=light",
+                        "model=resnet18_fovea", "model.schedule=time_cosine", *DEMO_MODEL,
                         "trainer.max_epochs=1000", f"max_time_min={train_minutes}",
                         "data.batch_size=32", "trainer.log_every_n_steps=10",
                         "checkpoint_every_n_steps=50", "eval_max_samples=400",

@@ -23,10 +23,15 @@ data:
     gamma: 0.15
 model:
   # 64 px views at x1, x2, x4, x8 (native resolution at the goal, 8.5 mm of context), turned
-  # so that the light falls along +u (the pipe's pose per eye: docs/perception.md).
+  # so that the light falls along +u (the pipe's pose per eye: docs/perception.md),
   input_size: 64
   fovea_factors: [1, 2, 4, 8]
   fovea_align: light
+  # and views at x1, x2 centred on the tip's pixel (the encoders' tip projected by the
+  # calibrated camera), so that the tip-shadow gap is read at native scale wherever the tip is.
+  fovea_tip_factors: [1, 2]
+  # the shadow's scale: the calibrated pipe's distance and height (docs/perception.md).
+  light_cond: true
   lr: 0.002
   schedule: time_cosine
   warmup_frac: 0.04

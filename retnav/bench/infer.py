@@ -2,9 +2,10 @@
 
 Measures the full :class:`retnav.model.predictor.NetworkPredictor` path (resize of a
 full-resolution frame or the fovea's crops, goal scaling, one batched forward, decoding) for an
-untrained network, for the fovea (the CPU recipe's network: 64 px views at x1, x2, x4, x8,
-turned to the light; the headline), the fovea with the light's planes and views at x1, x2
-centred on the tip (``fovea_tip_*``: ``model.light_cond``, ``model.fovea_tip_factors``), the
+untrained network, for the fovea with the light's planes and views at x1, x2 centred on the
+tip (``fovea_tip_*``, the open-sky CPU recipe's network: 64 px views at x1, x2, x4, x8 around
+the goal, turned to the light, ``model.light_cond``, ``model.fovea_tip_factors``; the
+headline), the goal views alone (``fovea_*``, the recipe before the tip's views), the
 paper's early fusion and the late fusion (128 px), and for each backend:
 
 * ``torch`` - the eager PyTorch graph (no export);
@@ -138,13 +139,13 @@ def run(small: bool = False) -> list[dict]:
                                 warmup=1 if small or per_goal else 2)
                 row[f"{fusion}_{b}_batch1_ms"] = round(b1 * 1e3, 3)
                 row[f"{fusion}_{b}_geometry_batch_s"] = round(geo, 4)
-    # The headline is the CPU recipe's network, the fovea; the paper's early fusion and the
-    # late fusion are kept beside it.
-    row["batch1_ms"] = row[f"fovea_{headline}_batch1_ms"]
-    row["geometry_batch_s"] = row[f"fovea_{headline}_geometry_batch_s"]
+    # The headline is the CPU recipe's network, the fovea with the tip's views; the goal
+    # views alone, the paper's early fusion and the late fusion are kept beside it.
+    row["batch1_ms"] = row[f"fovea_tip_{headline}_batch1_ms"]
+    row["geometry_batch_s"] = row[f"fovea_tip_{headline}_geometry_batch_s"]
     row["fovea_input_size"] = FOVEA_SIZE if size > 32 else size
-    row["batch1_fovea_tip_ms"] = row[f"fovea_tip_{headline}_batch1_ms"]
-    row["geometry_batch_fovea_tip_s"] = row[f"fovea_tip_{headline}_geometry_batch_s"]
+    row["batch1_fovea_goal_views_ms"] = row[f"fovea_{headline}_batch1_ms"]
+    row["geometry_batch_fovea_goal_views_s"] = row[f"fovea_{headline}_geometry_batch_s"]
     row["batch1_early_fusion_ms"] = row[f"early_{headline}_batch1_ms"]
     row["geometry_batch_early_fusion_s"] = row[f"early_{headline}_geometry_batch_s"]
     row["batch1_late_fusion_ms"] = row[f"late_{headline}_batch1_ms"]

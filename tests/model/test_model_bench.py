@@ -27,15 +27,16 @@ def test_infer_small_reports_both_fusions() -> None:
               "geometry_batch_late_fusion_s"):
         assert _positive(row[k]), k
     assert row["n_geometry_goals"] >= 200
-    # small runs the eager torch backend only; the headline figures are its fovea ones
+    # small runs the eager torch backend only; the headline figures are its recipe's fovea
+    # (goal and tip views) ones
     assert row["backend"] == "torch"
-    assert row["batch1_ms"] == row["fovea_torch_batch1_ms"]
+    assert row["batch1_ms"] == row["fovea_tip_torch_batch1_ms"]
     assert row["batch1_early_fusion_ms"] == row["early_torch_batch1_ms"]
     assert row["geometry_batch_early_fusion_s"] == row["early_torch_geometry_batch_s"]
     assert row["batch1_late_fusion_ms"] == row["late_torch_batch1_ms"]
-    assert row["geometry_batch_s"] == row["fovea_torch_geometry_batch_s"]
-    assert row["batch1_fovea_tip_ms"] == row["fovea_tip_torch_batch1_ms"]
-    assert _positive(row["geometry_batch_fovea_tip_s"])
+    assert row["geometry_batch_s"] == row["fovea_tip_torch_geometry_batch_s"]
+    assert row["batch1_fovea_goal_views_ms"] == row["fovea_torch_batch1_ms"]
+    assert _positive(row["geometry_batch_fovea_goal_views_s"])
     # units: 200 per-goal forwards (s) take longer than one (ms)
     assert row["geometry_batch_s"] * 1e3 > row["batch1_ms"]
     assert row["goal_batch1_ms"] == 15.0 and row["goal_geometry_batch_s"] == 1.0

@@ -99,3 +99,35 @@ def test_hydra_groups_compose_validate_and_type_check_overrides() -> None:
             compose(overrides=["+model=resnet18", "model.no_such_field=1"])
         ddp = OmegaConf.to_object(compose(overrides=["+trainer=ddp_cpu"]).trainer)
         assert ddp.devices == 2 and ddp.strategy == "ddp" and ddp.process_group_backend == "gloo"
+
+
+
+def _makefile_prep(name: str) -> list[str]:
+    """The CPU recipe's ``PREP_<KIND> :=`` overrides, as make hands them to the shell."""
+    import shlex
+
+    text = (CONFIGS.parent / "Makefile").read_text().replace("\\\n", " ")
+    var = {ln.split(":=", 1)[0].strip(): ln.split(":=", 1)[1] for ln in text.splitlines()
+           if ln.startswith("PREP")}
+    line = var[name].replace("$(PREP)", var["PREP"])
+    return [a for a in shlex.split(line) if a != "prepare.progress=false"]
+
+
+@pytest.mark.parametrize(("experiment", "prep", "tip_views"),
+                         [("cpu_small", "PREP_OPEN_SKY", 2),
+                          ("cpu_small_intact", "PREP_INTACT", 0)])
+def test_recipe_cache_and_network_inputs_agree(experiment: str, prep: str, tip_views: int
+                                               ) -> None:
+    """The Makefile prepares the cache the recipe's network reads, and the demo likewise:
+    a mismatch would only surface after collection, at the start of training."""
+    from retnav.configs import load
+    from retnav.demo import DEMO_MODEL, DEMO_PREPARE
+
+    model = load("train", [f"+experiment={experiment}"]).model
+    assert load("prepare", _makefile_prep(prep)).prepare.input_spec() == model.input_spec()
+    assert len(model.fovea_tip_factors) == tip_views and model.n_views == 4 + tip_views
+    demo = load("train", ["model=resnet18_fovea", *DEMO_MODEL]).model
+    assert load("prepare", list(DEMO_PREPARE)).prepare.input_spec() == demo.input_spec()
+    # and the check can fail: the other kind's cache does not fit this network
+    other = "PREP_INTACT" if prep == "PREP_OPEN_SKY" else "PREP_OPEN_SKY"
+    assert load("prepare", _makefile_prep(other)).prepare.input_spec() != model.input_spec()
