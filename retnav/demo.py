@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 HEIGHTS_MM = (2.0, 0.5, 0.05)
-# The CPU recipe's input (Makefile PREP, configs/experiment/cpu_small.yaml), on fewer eyes:
+# The open-sky CPU recipe's input (Makefile PREP_OPEN_SKY, configs/experiment/cpu_small.yaml):
 # the cache's views and the network's must agree (tests/model/test_model_config.py).
 DEMO_PREPARE = ("prepare.input=fovea", "prepare.image_size=64",
                 "prepare.fovea_factors=[1,2,4,8]", "prepare.fovea_align=light",
