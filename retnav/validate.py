@@ -113,9 +113,8 @@ def factors(field: str, value: Any, hi: int = 16) -> list[int]:
 def tip_factors(field: str, value: Any, fovea: Any) -> list[int]:
     """The tip-centred views' shrink factors: empty (no tip views), or increasing distinct
     factors that are also in the fovea's ``fovea`` (they share its pyramid)."""
-    if _is_listlike(value) or isinstance(value, list | tuple):
-        if len(list(value)) == 0:
-            return []
+    if _is_listlike(value) and not len(value):
+        return []
     vals = factors(field, value)
     if not set(vals) <= set(fovea):
         raise ConfigError(field, value, f"a subset of the fovea's factors {list(fovea)}, "

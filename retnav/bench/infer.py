@@ -86,14 +86,10 @@ def _model_config(variant: str, size: int, src_hw: tuple[int, int]) -> ModelConf
 
 
 def _calibrate(pred: NetworkPredictor, h: int, w: int) -> None:
-    """What navigation hands over by calibration, at plausible places."""
-    if pred.needs_light:  # the light pipe off the frame's right edge
-        pred.set_light_px(np.array([1.2 * w, 0.4 * h]))
-    if pred.needs_tip:
-        pred.set_light_mm(np.array([6.0, 2.0, 7.0]))
-        pred.set_tip_source(lambda: np.array([0.5, -0.3, 2.0]))
-    if pred.needs_tip_px:
-        pred.set_tip_px_source(lambda: np.array([0.45 * w, 0.55 * h]))
+    """What navigation hands over by calibration, at plausible places (the light pipe off
+    the frame's right edge)."""
+    pred.calibrate(lambda: np.array([1.2 * w, 0.4 * h]), lambda: np.array([6.0, 2.0, 7.0]),
+                   lambda: np.array([0.5, -0.3, 2.0]), lambda: np.array([0.45 * w, 0.55 * h]))
 
 
 def run(small: bool = False) -> list[dict]:

@@ -164,6 +164,20 @@ class NetworkPredictor:
                             "(u, v) in the full frame")
         return px
 
+    def calibrate(self, light_px: Callable[[], np.ndarray], light_mm: Callable[[], np.ndarray],
+                  tip_mm: Callable[[], np.ndarray], tip_px: Callable[[], np.ndarray]) -> None:
+        """Take what this artifact reads by calibration, and only that: the light pipe's tip
+        (2,) px (:meth:`set_light_px`) and (3,) mm robot frame (:meth:`set_light_mm`), read
+        once now; the tip's (3,) mm robot frame (:meth:`set_tip_source`) and (2,) px
+        (:meth:`set_tip_px_source`) sources, read at every :meth:`predict`."""
+        if self.needs_light:
+            self.set_light_px(light_px())
+        if self.needs_tip:
+            self.set_light_mm(light_mm())
+            self.set_tip_source(tip_mm)
+        if self.needs_tip_px:
+            self.set_tip_px_source(tip_px)
+
     @property
     def needs_light(self) -> bool:
         """Whether :meth:`predict` needs the light pipe's pose (:meth:`set_light_px`)."""

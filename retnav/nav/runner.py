@@ -58,16 +58,12 @@ TRIAL_FIELDS = (
 
 
 def _calibrate(predictor: Any, sensors: Sensors) -> None:
-    """Hand a network predictor what it reads by calibration: the light pipe's pose, the
-    encoders' tip and the tip's projection into the frame (each only if the artifact needs
-    it)."""
-    if getattr(predictor, "needs_light", False):
-        predictor.set_light_px(sensors.light_px())
-    if getattr(predictor, "needs_tip", False):
-        predictor.set_light_mm(sensors.light_mm())
-        predictor.set_tip_source(lambda: sensors.encoders()[0])
-    if getattr(predictor, "needs_tip_px", False):
-        predictor.set_tip_px_source(sensors.tip_px)
+    """Hand a network predictor what it reads by calibration (``NetworkPredictor.calibrate``):
+    the light pipe's pose, the encoders' tip and the tip's projection into the frame. The
+    oracle reads none of them."""
+    if hasattr(predictor, "calibrate"):
+        predictor.calibrate(sensors.light_px, sensors.light_mm, lambda: sensors.encoders()[0],
+                            sensors.tip_px)
 
 
 @dataclass
