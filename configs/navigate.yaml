@@ -29,6 +29,7 @@ geometry:
   prior_center_eye_mm: [0.0, 0.0, 11.5]   # anatomical prior (eye frame)
   prior_radius_mm: 11.5
   lam: null
+  refit_distance_mm: 1.2   # beyond the paper: fit again this near the goal (mm; null: once)
 hydra:
   output_subdir: null
   run:

@@ -19,6 +19,7 @@ from retnav.configs import entry_point
 from retnav.data.config import CollectApp, PrepareApp
 from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
+from retnav.nav.config import NavigateApp
 from retnav.pipelines import report_prepare, run_collect, train_export_evaluate
 from retnav.runinfo import write_run_files
 from retnav.sim.config import RenderApp
@@ -129,3 +130,13 @@ def evaluate_main(app: EvaluateApp) -> None:
 
     print(json.dumps(run_evaluate(app)))
 
+
+
+@entry_point("navigate")
+def probe_main(app: NavigateApp) -> None:
+    """``retnav-probe protocol=P protocol.n_goals=N predictor=network predictor.path=A ...``:
+    the predictor's depth bias at the goal patch along navigated trials
+    (:mod:`retnav.nav.probe`)."""
+    from retnav.nav.probe import run_probe
+
+    print(json.dumps(run_probe(app)))

@@ -120,6 +120,13 @@ class OpenSkyController:
         self._done = None
         self._plan = None
 
+    def set_chance(self, chance: ChanceConstraintLike | None) -> None:
+        """Replace the retina constraint (a re-fit nearer the goal); it shapes the one plan,
+        so it takes effect only while the plan is not yet made (the approach phase)."""
+        if self.phase == "idle":
+            raise ControlError("OpenSkyController.set_chance called before reset()")
+        self._chance = chance if self.config.use_chance_constraint else None
+
     def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
         (log.warning if status == "safe_stop" else log.debug)("open-sky %s: %s", status, reason)
         self._done = MPCCommand(

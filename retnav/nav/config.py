@@ -107,6 +107,13 @@ class GeometryStep:
             (mm); the runner moves it with the stage's position at the trial start.
         prior_radius_mm: the anatomical prior radius (mm).
         lam: regularisation strength (null = the documented default).
+        refit_distance_mm: beyond the paper: when the predicted distance to the goal first
+            falls to this (mm), the tip holds for one period and the geometry step runs again
+            from there, replacing the fit made at the click. The network's depth is biased
+            where it starts (about 3 mm away, docs/perception.md), and that bias moves the
+            whole fitted retina; nearer, it is smaller. null = the paper's one fit. The
+            open-sky scheme plans once at ``switch_distance_mm`` (2 mm), so only a re-fit at
+            or beyond that distance shapes its plan.
     """
 
     n_samples: int = 200
@@ -117,6 +124,7 @@ class GeometryStep:
     prior_center_eye_mm: list[float] = field(default_factory=lambda: [0.0, 0.0, 11.5])
     prior_radius_mm: float = 11.5
     lam: float | None = None
+    refit_distance_mm: float | None = None
 
     def validate(self, prefix: str = "geometry.") -> None:
         integer(f"{prefix}n_samples", self.n_samples, lo=10)
@@ -126,6 +134,9 @@ class GeometryStep:
         number(f"{prefix}alpha", self.alpha, 0.5, 0.99999)
         vector(f"{prefix}prior_center_eye_mm", self.prior_center_eye_mm, 3, " (mm, eye frame)")
         number(f"{prefix}prior_radius_mm", self.prior_radius_mm, 1.0, 50.0, unit=" mm")
+        if self.refit_distance_mm is not None:
+            number(f"{prefix}refit_distance_mm", self.refit_distance_mm, 0.05, 10.0,
+                   unit=" mm (or null: the paper's one fit)")
 
 
 @dataclass

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from retnav.control.mpc import MPCCommand, zero_velocity_command
-from retnav.errors import GeometryError
+from retnav.errors import GeometryError, RetnavError
 from retnav.nav.sensors import Sensors
 
 #: The light pipe's horizontal distance over its height, at most, over the documented
@@ -31,6 +31,13 @@ SHADOW_REACH_PER_MM = 1.5
 SHADOW_DISK_MAX_PX = 40.0
 #: The retina constraint follows the tracked eye in steps of this (mm).
 CHANCE_SHIFT_STEP_MM = 0.005
+#: Re-fits refused (a failed fit, or one under which the tip would already be unsafe: the
+#: batch of a corrupted frame) before the trial keeps its first fit for good.
+REFIT_TRIES = 5
+#: A re-fit is refused when the variance of its centre (the bootstrap's, trace of Sigma's
+#: centre block) exceeds the first fit's by more than this: nearer the goal the network is
+#: more precise, not less, and a frame of gross outliers scatters the fit by 10-100x.
+REFIT_MAX_VARIANCE_RATIO = 10.0
 
 
 @dataclass
@@ -61,6 +68,12 @@ class LoopState:
     # the last period's RCM estimate (3,) mm, robot frame: registered, moved with the tracked
     # eye and refined from the force reading (None without an RCM)
     p_s: np.ndarray | None = None
+    # the geometry step again, nearer the goal: (frame, tip p (3,) mm, goal px (2,),
+    # tracked displacement (2,) mm) -> the constraint in the current eye pose; None: off
+    refit: Callable[..., Any] | None = None
+    refit_distance_mm: float = 0.0
+    refit_s: float | None = None               # wall s of the accepted re-fit
+    refit_tries: int = 0                       # re-fits made (accepted or refused)
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -165,6 +178,9 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
             # The goal pixel is where the eye was: what it shows now is not the goal, and a
             # stop rule met there (the tip over the wrong spot) must not end the trial.
             cmd = _lock_lost_hold(sensors, st)
+        elif (loop.refit is not None and loop.refit_s is None and loop.refit_tries < REFIT_TRIES
+              and float(np.linalg.norm(d)) <= loop.refit_distance_mm + 1e-3):
+            cmd = _refit(loop, sensors, st, frame, g_now, disp)
         else:
             cmd = loop.ctrl.step(st, loop.belief_goal, float(np.linalg.norm(d)), xy_px, p_s)
         if cmd.solve_ms:
@@ -196,6 +212,51 @@ def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
     u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
     return MPCCommand(u=u, done=False, status="holding",
                       reason="holding: the goal tracker lost its lock")
+
+
+def _refit(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_now: np.ndarray,
+           disp: np.ndarray) -> Any:
+    """Run the geometry step again from the tip's state ``st`` (the frame (H, W, 3), the goal
+    pixel g_now (2,), the tracked displacement disp (2,) mm) and hand the new constraint to
+    the controller and the supervisor, unless it is refused: the fit failed, the tip, where
+    it safely is now, would violate it, or it is far less certain than the first
+    (:data:`REFIT_MAX_VARIANCE_RATIO`; the batch came from a corrupted frame); then
+    the first fit stays and the next period tries again, :data:`REFIT_TRIES` times at most.
+    The period's command brakes the tip to rest: the fit takes longer than a period
+    (0.5-1.5 s here, docs/perception.md), and a real robot must not coast meanwhile."""
+    t0 = time.perf_counter()
+    loop.refit_tries += 1
+    try:
+        new = loop.refit(frame, st.p, g_now, disp)
+        ratio = _centre_variance(new) / max(_centre_variance(loop.chance), 1e-12)
+        why = ("the tip would already violate it" if float(new.value(st.p)) > 0.0 else
+               f"its centre's variance is {ratio:.0f}x the first fit's" if not
+               ratio <= REFIT_MAX_VARIANCE_RATIO else "")
+    except RetnavError as exc:
+        new, why = None, f"{type(exc).__name__}: {exc}"
+    wall = time.perf_counter() - t0
+    r = sensors.robot_cfg
+    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
+    if new is None or why:
+        return MPCCommand(u=u, done=False, status="running",
+                          reason=f"refit refused ({why}); try {loop.refit_tries} of "
+                                 f"{REFIT_TRIES}")
+    loop.refit_s = wall
+    off = np.array([disp[0], disp[1], 0.0])
+    # kept in the click's eye pose, as the first fit, so that the tracked eye moves it alike
+    loop.chance, loop.chance_shift = new.shifted(-off), np.asarray(disp, float).copy()
+    if hasattr(loop.ctrl, "set_chance"):
+        loop.ctrl.set_chance(new)
+    if loop.supervisor is not None:
+        loop.supervisor.surface = loop.chance.ellipsoid
+    return MPCCommand(u=u, done=False, status="running",
+                      reason=f"refit: the retina fitted again ({wall * 1e3:.0f} ms, "
+                             f"centre variance {ratio:.2f}x the first fit's)")
+
+
+def _centre_variance(chance: Any) -> float:
+    """The trace (mm^2) of a chance constraint's covariance over its centre."""
+    return float(np.trace(np.asarray(chance.Sigma)[:3, :3]))
 
 
 def _close_period(loop: LoopState, t_start: float, sim_s: float) -> None:

@@ -51,7 +51,7 @@ TRIAL_FIELDS = (
     "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "landed", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
-    "geometry_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
+    "geometry_s", "refit_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
     "median_loop_ms",
     "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
@@ -108,6 +108,7 @@ class TrialResult:
     max_scleral_force_mN: float = math.nan
     max_drift_mm: float = 0.0
     geometry_s: float = 0.0
+    refit_s: float = math.nan         # wall s of the re-fit nearer the goal (NaN: none ran)
     n_periods: int = 0
     mean_solve_ms: float = math.nan
     max_solve_ms: float = math.nan
@@ -272,6 +273,16 @@ class Navigator:
     def _uses_chance(self) -> bool:
         return self.app.protocol.controller in ("mpc", "open_sky")
 
+    def _refits(self, ctrl: Any) -> bool:
+        """Whether the trial fits the retina again at ``geometry.refit_distance_mm``: only
+        with the constraint, and for the open-sky scheme only at or beyond its switch
+        distance, since a re-fit after its one plan would change nothing but hold the tip."""
+        r = self.app.geometry.refit_distance_mm
+        if r is None or not self._uses_chance():
+            return False
+        switch = getattr(ctrl.config, "switch_distance_mm", None)
+        return switch is None or r >= switch - 1e-9
+
     # ------------------------------------------------------------------ one trial
     def _reset_stage(self, trial: int) -> None:
         d = self.base_drift
@@ -280,14 +291,20 @@ class Navigator:
         self.world.stage = Stage(d)
 
     def _geometry(self, predictor: Any, frame: np.ndarray, tip_p: np.ndarray,
-                  goal_px: np.ndarray, trial: int) -> Any:
+                  goal_px: np.ndarray, trial: int, disp: np.ndarray | None = None) -> Any:
+        """The geometry step: the chance constraint (robot frame, mm) fitted from ``frame``
+        (H, W, 3) with the tip at tip_p (3,) mm around goal_px (2,); ``disp`` (2,) mm, the
+        tracked eye displacement since the click, moves the prior with the eye."""
         from retnav.geometry import estimate_from_predictor
 
         g = self.app.geometry
+        prior = np.asarray(g.prior_center_eye_mm, float)
+        if disp is not None:
+            prior = prior + np.array([disp[0], disp[1], 0.0])
         est = estimate_from_predictor(
             predictor, frame, tip_p, goal_px,
-            # the eye frame as registered at set-up: the loop does not know the drift since
-            prior_center=np.asarray(g.prior_center_eye_mm, float),
+            # the eye frame as registered at set-up, moved by what the loop tracked since
+            prior_center=prior,
             prior_radius=g.prior_radius_mm, sigma2_table=self.sigma2, n=g.n_samples,
             pattern=g.pattern, radius_px=g.radius_px, n_boot=g.n_boot, lam=g.lam,
             rng=np.random.default_rng(trial),
@@ -412,6 +429,10 @@ class Navigator:
         loop.rcm_force_gain = app.sensors.rcm_force_gain if p_s0 is not None else 0.0
         loop.stiffness_mN_per_mm = sensors.sclera_stiffness_mN_per_mm
         loop.belief_goal = st.p + d[0]
+        if self._refits(ctrl):
+            loop.refit = lambda fr, p, g_px, disp: self._geometry(predictor, fr, p, g_px,
+                                                                  trial, disp)
+            loop.refit_distance_mm = float(app.geometry.refit_distance_mm)
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
         need_frame = need_frame or render or (inj is not None and app.faults.kind in CAMERA_FAULTS)
@@ -454,6 +475,8 @@ class Navigator:
         """Fill ``res`` from the world's truth at the stop (errors mm, forces mN, time s)."""
         w = self.world
         res.n_periods = len(forces)
+        if loop.refit_s is not None:
+            res.refit_s = float(loop.refit_s)
         status = cmd.status if cmd is not None and cmd.done else "timeout"
         res.status, res.reason = status, (cmd.reason if cmd is not None else "")
         res.reached = status == "reached"
@@ -583,6 +606,7 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "safe_limit_mN": limit,
         "force_above_safe_limit": any(r.max_scleral_force_mN > limit for r in done),
         "mean_geometry_s": _mean([r.geometry_s for r in done]),
+        "refits": sum(math.isfinite(r.refit_s) for r in done),
         "mean_solve_ms": _mean([r.mean_solve_ms for r in done]),
         "median_period_wall_ms": float(np.median(periods)) if periods else None,
         "median_loop_ms": float(np.median(loops)) if loops else None,

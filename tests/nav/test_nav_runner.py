@@ -260,3 +260,73 @@ def test_each_trial_draws_its_own_head_motion(tmp_path, protocol) -> None:
         nav._reset_stage(trial)
         ends.append(np.concatenate([m.end for m in nav.world.stage.moves]))
     assert ends[0].shape == ends[1].shape and not np.allclose(ends[0], ends[1])
+
+
+
+@pytest.mark.parametrize("protocol", ["intact_mpc_300um", "open_sky_cc"])
+def test_a_refit_near_the_goal_undoes_a_depth_bias_at_the_start(tmp_path, protocol,
+                                                                 far_biased) -> None:
+    """The fit at the click, 3 mm away, puts the retina 0.6 mm too high and the constraint
+    holds the tip up there; fitted again at 1 mm (MPC) or at the open-sky switch (2 mm),
+    where the depth is right, the tip lands."""
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    out = {}
+    for refit in ("null", "2.0" if protocol == "open_sky_cc" else "1.0"):
+        nav = Navigator(_app(tmp_path, protocol, 1, f"geometry.refit_distance_mm={refit}"))
+        g = goal_grid(1, tuple(nav.app.protocol.goal_area_px),
+                      np.array([nav.world.camera.width / 2.0, nav.world.camera.height / 2.0]))[0]
+        res, tr = TrialResult(protocol, 0, *g), TrialTrace(goal_px=g)
+        run = nav.begin(0, g, res, tr, predictor=far_biased(nav.predictor_for_trial(0)))
+        nav.finish(run, last_command(run.periods))
+        out[refit] = res
+    before, after = out["null"], out[[k for k in out if k != "null"][0]]
+    assert np.isnan(before.refit_s) and np.isfinite(after.refit_s)
+    assert not before.landed and before.final_clearance_mm > 0.4, before
+    assert after.landed and not after.hit, (after.final_clearance_mm, after.xy_error_mm)
+    assert after.final_clearance_mm < before.final_clearance_mm - 0.3
+
+
+def test_a_refit_distance_out_of_range_is_refused(tmp_path) -> None:
+    from retnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="geometry.refit_distance_mm"):
+        _app(tmp_path, "intact_mpc_300um", 1, "geometry.refit_distance_mm=-1")
+
+
+class _CorruptRefits:
+    """Honest for the goal and the first geometry step; every later batch (a re-fit's) comes
+    back scattered by 1-2 mm, as from a frame of gross outliers."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.batches = inner, 0
+        self.rng = np.random.default_rng(0)
+
+    def predict(self, image, goal_px):
+        d, s = self.inner.predict(image, goal_px)
+        if len(goal_px) > 1:
+            self.batches += 1
+            if self.batches > 1:
+                v = self.rng.normal(size=d.shape)
+                v /= np.linalg.norm(v, axis=1, keepdims=True)
+                d = d + v * self.rng.uniform(1.0, 2.0, (len(d), 1))
+        return d, s
+
+
+def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_path) -> None:
+    from retnav.nav.loop import REFIT_TRIES, last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    nav = Navigator(_app(tmp_path, "intact_mpc_300um", 1, "geometry.refit_distance_mm=1.2"))
+    g = np.array([nav.world.camera.width / 2.0, nav.world.camera.height / 2.0])
+    res, tr = TrialResult("intact_mpc_300um", 0, *g), TrialTrace(goal_px=g)
+    pred = _CorruptRefits(nav.predictor_for_trial(0))
+    run = nav.begin(0, g, res, tr, predictor=pred)
+    first = run.loop.chance
+    reasons = [c.reason for c in run.periods]
+    nav.finish(run, None)
+    assert run.loop.refit_tries == REFIT_TRIES and pred.batches == 1 + REFIT_TRIES
+    assert sum(r.startswith("refit refused") for r in reasons) == REFIT_TRIES
+    assert run.loop.refit_s is None and np.isnan(res.refit_s) and run.loop.chance is first
+    assert not res.hit
