@@ -79,7 +79,8 @@ def prior_retina_point(camera: Any, uv: np.ndarray, center: np.ndarray,
 
 class _PhaseProbe:
     """The trial's predictor, reporting the geometry step's phases to the session: a call
-    with many goal pixels is the sampling, and the fit follows its return."""
+    with many goal pixels is the sampling, and the fit follows its return (or, while
+    navigating, the re-fit near the goal, within the period)."""
 
     def __init__(self, inner: Any, session: ConsoleSession) -> None:
         self._inner = inner
@@ -87,11 +88,17 @@ class _PhaseProbe:
 
     def predict(self, frame: np.ndarray, goal_px: np.ndarray) -> Any:
         many = len(goal_px) > 1
+        # a batch while navigating is the re-fit near the goal (geometry.refit_distance_mm):
+        # the period goes on once it is fitted, so the phase must return to navigating
+        again = self._session.phase == "navigating"
         if many:
-            self._session._set_phase("sampling", f"predicting {len(goal_px)} sampled goals")
+            self._session._set_phase("sampling", f"predicting {len(goal_px)} sampled goals"
+                                     + (" again, near the goal" if again else ""))
         out = self._inner.predict(frame, goal_px)
         if many:
-            self._session._set_phase("fit", "fitting the retina and its uncertainty")
+            self._session._set_phase(*(("navigating", "re-fitting the retina near the goal")
+                                       if again else
+                                       ("fit", "fitting the retina and its uncertainty")))
         return out
 
     def __getattr__(self, name: str) -> Any:

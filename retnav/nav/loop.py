@@ -174,15 +174,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         d = loop.belief_goal - st.p
         height = max(-float(d[2]), 0.0)
         xy_px = float(np.hypot(*(cam.project(st.p[None])[0] - g_now)))
-        if loop.tracker is not None and not loop.tracker.locked:
-            # The goal pixel is where the eye was: what it shows now is not the goal, and a
-            # stop rule met there (the tip over the wrong spot) must not end the trial.
-            cmd = _lock_lost_hold(sensors, st)
-        elif (loop.refit is not None and loop.refit_s is None and loop.refit_tries < REFIT_TRIES
-              and float(np.linalg.norm(d)) <= loop.refit_distance_mm + 1e-3):
-            cmd = _refit(loop, sensors, st, frame, g_now, disp)
-        else:
-            cmd = loop.ctrl.step(st, loop.belief_goal, float(np.linalg.norm(d)), xy_px, p_s)
+        cmd = _command(loop, sensors, st, frame, g_now, d, xy_px, p_s, disp)
         if cmd.solve_ms:
             loop.solve_ms.append(cmd.solve_ms)
         if sup is not None and not cmd.done:
@@ -205,6 +197,31 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         yield cmd
 
 
+def _command(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_now: np.ndarray,
+             d: np.ndarray, xy_px: float, p_s: np.ndarray | None, disp: np.ndarray) -> Any:
+    """The controller's command for the period, before the supervisor: a hold while the
+    tracker has lost its lock, a braked period for the re-fit, or the controller's step
+    (d (3,) mm, the believed goal less the tip; xy_px, the tip's image distance to g_now)."""
+    dist = float(np.linalg.norm(d))
+    if loop.tracker is not None and not loop.tracker.locked:
+        # The goal pixel is where the eye was: what it shows now is not the goal, and a
+        # stop rule met there (the tip over the wrong spot) must not end the trial.
+        return _lock_lost_hold(sensors, st)
+    if (loop.refit is None or loop.refit_s is not None or loop.refit_tries >= REFIT_TRIES
+            or dist > loop.refit_distance_mm + 1e-3):
+        return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
+    note = _refit(loop, frame, g_now, st.p, disp)
+    # the controller's period runs (its clock, its plan under the new constraint), but the
+    # robot brakes: the fit took longer than a period, which a real robot must not coast
+    # through (as with the supervisor's holds, the command is replaced, not skipped)
+    cmd = loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
+    if cmd.done:
+        return cmd
+    r = sensors.robot_cfg
+    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
+    return replace(cmd, u=u, reason=note)
+
+
 def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
     """The period's command while the goal tracker has lost its lock: brake to rest at the
     robot's limits, not done (the supervisor also holds, and safe-stops if it lasts)."""
@@ -214,33 +231,28 @@ def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
                       reason="holding: the goal tracker lost its lock")
 
 
-def _refit(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_now: np.ndarray,
-           disp: np.ndarray) -> Any:
-    """Run the geometry step again from the tip's state ``st`` (the frame (H, W, 3), the goal
-    pixel g_now (2,), the tracked displacement disp (2,) mm) and hand the new constraint to
-    the controller and the supervisor, unless it is refused: the fit failed, the tip, where
-    it safely is now, would violate it, or it is far less certain than the first
-    (:data:`REFIT_MAX_VARIANCE_RATIO`; the batch came from a corrupted frame); then
-    the first fit stays and the next period tries again, :data:`REFIT_TRIES` times at most.
-    The period's command brakes the tip to rest: the fit takes longer than a period
-    (0.5-1.5 s here, docs/perception.md), and a real robot must not coast meanwhile."""
+def _refit(loop: LoopState, frame: np.ndarray, g_now: np.ndarray, tip_p: np.ndarray,
+           disp: np.ndarray) -> str:
+    """Run the geometry step again from the tip at tip_p (3,) mm (the frame (H, W, 3), the
+    goal pixel g_now (2,), the tracked displacement disp (2,) mm) and hand the new
+    constraint to the controller and the supervisor, unless it is refused: the fit failed,
+    the tip, where it safely is now, would violate it, or it is far less certain than the
+    first (:data:`REFIT_MAX_VARIANCE_RATIO`; the batch came from a corrupted frame); then the
+    first fit stays and the next period tries again, :data:`REFIT_TRIES` times at most.
+    Returns the period's reason. The fit takes 0.5-1.5 s here (docs/perception.md)."""
     t0 = time.perf_counter()
     loop.refit_tries += 1
     try:
-        new = loop.refit(frame, st.p, g_now, disp)
+        new = loop.refit(frame, tip_p, g_now, disp)
         ratio = _centre_variance(new) / max(_centre_variance(loop.chance), 1e-12)
-        why = ("the tip would already violate it" if float(new.value(st.p)) > 0.0 else
+        why = ("the tip would already violate it" if float(new.value(tip_p)) > 0.0 else
                f"its centre's variance is {ratio:.0f}x the first fit's" if not
                ratio <= REFIT_MAX_VARIANCE_RATIO else "")
     except RetnavError as exc:
         new, why = None, f"{type(exc).__name__}: {exc}"
     wall = time.perf_counter() - t0
-    r = sensors.robot_cfg
-    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
     if new is None or why:
-        return MPCCommand(u=u, done=False, status="running",
-                          reason=f"refit refused ({why}); try {loop.refit_tries} of "
-                                 f"{REFIT_TRIES}")
+        return f"refit refused ({why}); try {loop.refit_tries} of {REFIT_TRIES}"
     loop.refit_s = wall
     off = np.array([disp[0], disp[1], 0.0])
     # kept in the click's eye pose, as the first fit, so that the tracked eye moves it alike
@@ -249,9 +261,8 @@ def _refit(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_now:
         loop.ctrl.set_chance(new)
     if loop.supervisor is not None:
         loop.supervisor.surface = loop.chance.ellipsoid
-    return MPCCommand(u=u, done=False, status="running",
-                      reason=f"refit: the retina fitted again ({wall * 1e3:.0f} ms, "
-                             f"centre variance {ratio:.2f}x the first fit's)")
+    return (f"refit: the retina fitted again ({wall * 1e3:.0f} ms, centre variance "
+            f"{ratio:.2f}x the first fit's)")
 
 
 def _centre_variance(chance: Any) -> float:

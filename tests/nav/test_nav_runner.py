@@ -315,7 +315,7 @@ class _CorruptRefits:
 
 
 def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_path) -> None:
-    from retnav.nav.loop import REFIT_TRIES, last_command
+    from retnav.nav.loop import REFIT_TRIES
     from retnav.nav.runner import TrialResult, TrialTrace
 
     nav = Navigator(_app(tmp_path, "intact_mpc_300um", 1, "geometry.refit_distance_mm=1.2"))
@@ -324,9 +324,10 @@ def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_pa
     pred = _CorruptRefits(nav.predictor_for_trial(0))
     run = nav.begin(0, g, res, tr, predictor=pred)
     first = run.loop.chance
-    reasons = [c.reason for c in run.periods]
-    nav.finish(run, None)
+    cmds = list(run.periods)
+    reasons = [c.reason for c in cmds]
+    nav.finish(run, cmds[-1])
     assert run.loop.refit_tries == REFIT_TRIES and pred.batches == 1 + REFIT_TRIES
     assert sum(r.startswith("refit refused") for r in reasons) == REFIT_TRIES
     assert run.loop.refit_s is None and np.isnan(res.refit_s) and run.loop.chance is first
-    assert not res.hit
+    assert res.reached and not res.hit  # on the first fit, which was right
