@@ -215,19 +215,19 @@ def _command(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_no
     # robot brakes: the fit took longer than a period, which a real robot must not coast
     # through (as with the supervisor's holds, the command is replaced, not skipped)
     cmd = loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
-    if cmd.done:
-        return cmd
+    return cmd if cmd.done else replace(cmd, u=_brake(sensors, st), reason=note)
+
+
+def _brake(sensors: Sensors, st: Any) -> np.ndarray:
+    """The command u (6,) that brakes the tip's state ``st`` to rest at the robot's limits."""
     r = sensors.robot_cfg
-    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
-    return replace(cmd, u=u, reason=note)
+    return zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
 
 
 def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
     """The period's command while the goal tracker has lost its lock: brake to rest at the
     robot's limits, not done (the supervisor also holds, and safe-stops if it lasts)."""
-    r = sensors.robot_cfg
-    u = zero_velocity_command(st, sensors.period_s, r.a_max_mm_s2, r.alpha_max_rad_s2)
-    return MPCCommand(u=u, done=False, status="holding",
+    return MPCCommand(u=_brake(sensors, st), done=False, status="holding",
                       reason="holding: the goal tracker lost its lock")
 
 

@@ -45,16 +45,14 @@ def probe_trials(nav: Any, n_trials: int, marks_mm: tuple[float, ...] = DEFAULT_
     import pandas as pd
 
     from retnav.nav.loop import last_command
-    from retnav.nav.runner import TrialResult, TrialTrace, goal_grid
+    from retnav.nav.runner import TrialResult, TrialTrace, protocol_goals
 
     marks = [float(m) for m in marks_mm]
     if any(b >= a for a, b in zip(marks, marks[1:], strict=False)):
         from retnav.errors import ConfigError
         raise ConfigError("marks_mm", marks, "strictly decreasing distances (mm)")
-    pr, cam = nav.app.protocol, nav.world.camera
-    center = np.asarray(pr.goal_center_px, float) if pr.goal_center_px is not None else \
-        np.array([cam.width / 2.0, cam.height / 2.0])
-    goals = goal_grid(pr.n_goals, tuple(pr.goal_area_px), center)
+    pr = nav.app.protocol
+    goals = protocol_goals(pr, nav.world.camera)
     offsets = np.random.default_rng(0).uniform(-radius_px, radius_px, (n_px, 2))
     rows: list[dict[str, float]] = []
     for i in range(min(n_trials, len(goals))):

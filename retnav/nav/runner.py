@@ -150,6 +150,17 @@ def goal_grid(n: int, area_px: tuple[float, float], center_px: np.ndarray) -> np
     return g + np.asarray(center_px, float)
 
 
+def protocol_goals(pr: Any, camera: Any) -> np.ndarray:
+    """The protocol's goal pixels (n_goals, 2) px: its grid over ``goal_area_px`` around
+    ``goal_center_px`` (null: the ``camera``'s image centre), or that centre n times when
+    ``same_goal``."""
+    center = np.asarray(pr.goal_center_px, float) if pr.goal_center_px is not None else \
+        np.array([camera.width / 2.0, camera.height / 2.0])
+    if pr.same_goal:
+        return np.repeat(center[None], pr.n_goals, 0)
+    return goal_grid(pr.n_goals, tuple(pr.goal_area_px), center)
+
+
 def landed(xy_error_mm: float, final_clearance_mm: float, stop_height_mm: float,
            tol_mm: float = LANDED_TOLERANCE_MM) -> bool:
     """True when a trial ended on its goal, by the world's truth.
@@ -643,10 +654,7 @@ def run_protocol(app: NavigateApp, network: Any = None) -> dict[str, Any]:
     run_files = write_run_files(out, app)
     nav = Navigator(app, network)
     w = nav.world
-    center = np.asarray(pr.goal_center_px, float) if pr.goal_center_px is not None else \
-        np.array([w.camera.width / 2.0, w.camera.height / 2.0])
-    goals = np.repeat(center[None], pr.n_goals, 0) if pr.same_goal else \
-        goal_grid(pr.n_goals, tuple(pr.goal_area_px), center)
+    goals = protocol_goals(pr, w.camera)
     results: list[TrialResult] = []
     traces: list[TrialTrace] = []
     bar = None

@@ -10,7 +10,7 @@ import pytest
 
 from retnav.configs import load
 from retnav.nav.config import ALL_PROTOCOLS
-from retnav.nav.runner import Navigator, goal_grid, run_protocol
+from retnav.nav.runner import Navigator, goal_grid, protocol_goals, run_protocol
 
 SUMMARY_KEYS = ("protocol", "n_goals", "reached", "landed", "hits", "mean_x_error_mm",
                 "mean_y_error_mm", "final_clearance_mean_mm", "final_clearance_min_mm",
@@ -275,8 +275,7 @@ def test_a_refit_near_the_goal_undoes_a_depth_bias_at_the_start(tmp_path, protoc
     out = {}
     for refit in ("null", "2.0" if protocol == "open_sky_cc" else "1.0"):
         nav = Navigator(_app(tmp_path, protocol, 1, f"geometry.refit_distance_mm={refit}"))
-        g = goal_grid(1, tuple(nav.app.protocol.goal_area_px),
-                      np.array([nav.world.camera.width / 2.0, nav.world.camera.height / 2.0]))[0]
+        g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
         res, tr = TrialResult(protocol, 0, *g), TrialTrace(goal_px=g)
         run = nav.begin(0, g, res, tr, predictor=far_biased(nav.predictor_for_trial(0)))
         nav.finish(run, last_command(run.periods))
