@@ -140,6 +140,29 @@ class GeometryStep:
 
 
 @dataclass
+class BeliefConfig:
+    """How the loop turns each frame's prediction into its belief of the goal (``belief.*``).
+
+    Attributes:
+        process_noise_mm: beyond the paper: a Kalman filter over the frames' goal estimates
+            (robot frame, in the eye pose of the click, so that tracked drift moves it), each
+            weighted by the artifact's validation variance at its predicted distance; the goal
+            may wander this much (mm) per control period, which sets the filter's memory.
+            The stop rule (the predicted distance under the stop distance) fires at the first
+            frame that reads below it, so a noisy frame-by-frame belief stops the tip early
+            (high), by about the noise. null = the paper's frame-by-frame belief; so too for
+            a predictor without a variance table (the oracle).
+    """
+
+    process_noise_mm: float | None = None
+
+    def validate(self, prefix: str = "belief.") -> None:
+        if self.process_noise_mm is not None:
+            number(f"{prefix}process_noise_mm", self.process_noise_mm, 1e-4, 10.0,
+                   unit=" mm per control period (or null: frame by frame)")
+
+
+@dataclass
 class ProtocolConfig:
     """Group ``protocol``: one experiment of the paper (a row of Table I, or a force study).
 
@@ -407,6 +430,7 @@ class NavigateApp(WorldApp):
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     geometry: GeometryStep = field(default_factory=GeometryStep)
+    belief: BeliefConfig = field(default_factory=BeliefConfig)
     controller: MPCConfig = field(default_factory=navigation_controller)
     tracking: FlowConfig = field(default_factory=FlowConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
@@ -422,6 +446,7 @@ class NavigateApp(WorldApp):
         self.predictor.validate()
         self.protocol.validate()
         self.geometry.validate()
+        self.belief.validate()
         self._check_controller()
         self.tracking.validate()
         self.sensors.validate()

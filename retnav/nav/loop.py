@@ -74,6 +74,41 @@ class LoopState:
     refit_distance_mm: float = 0.0
     refit_s: float | None = None               # wall s of the accepted re-fit
     refit_tries: int = 0                       # re-fits made (accepted or refused)
+    goal_filter: GoalFilter | None = None      # belief.process_noise_mm; None: frame by frame
+
+
+@dataclass
+class GoalFilter:
+    """A Kalman filter over the frames' goal estimates, per axis, with the goal as a random
+    walk: the network's frame errors are partly independent (its frame-to-frame spread near
+    the goal is about 0.09 mm in Z), which a single frame's belief, and the stop rule that
+    fires on the first frame under the stop distance, pass on whole.
+
+    Attributes:
+        variance: predicted distance (mm) -> the prediction's per-axis error variance (3,)
+            mm^2 (the artifact's validation table): far frames, noisier, weigh less.
+        q_mm: the goal's random walk per control period (mm), the filter's forgetting.
+        g: the filtered goal (3,) mm, robot frame, in the eye pose of the click; None before
+            the first frame. P: its per-axis variance (3,) mm^2.
+    """
+
+    variance: Callable[[float], np.ndarray]
+    q_mm: float
+    g: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+    def update(self, goal: np.ndarray, distance_mm: float) -> np.ndarray:
+        """Fuse one frame's goal (3,) mm (same frame and pose as ``g``), predicted at
+        ``distance_mm`` from the tip; returns the filtered goal (3,) mm."""
+        r = np.asarray(self.variance(distance_mm), float)
+        if self.g is None or self.P is None:
+            self.g, self.P = np.asarray(goal, float).copy(), r.copy()
+            return self.g.copy()
+        P = self.P + self.q_mm ** 2
+        K = P / (P + r)
+        self.g = self.g + K * (np.asarray(goal, float) - self.g)
+        self.P = (1.0 - K) * P
+        return self.g.copy()
 
 
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
@@ -164,7 +199,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         loop.p_s = None if p_s is None else np.asarray(p_s, float)
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
             raise GeometryError(f"the tracked goal {g_now.round(1).tolist()} left the view")
-        goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s)
+        goal = _predict_goal(loop, frame, g_now, st.p, sensors.time_s, disp)
         if goal is not None:
             t_pred = sensors.time_s
         else:
@@ -308,15 +343,20 @@ def _move_retina(loop: LoopState, disp: np.ndarray) -> None:
 
 
 def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
-                  tip_p: np.ndarray, t: float) -> np.ndarray | None:
+                  tip_p: np.ndarray, t: float, disp: np.ndarray) -> np.ndarray | None:
     """The goal (3,) mm, robot frame, predicted at pixel g_now (2,) from the tip p (3,) mm at
-    time t (s); None (and the belief kept) when the supervisor finds it implausible."""
+    time t (s) with the eye tracked disp (2,) mm from the click; None (and the belief kept)
+    when the supervisor finds it implausible. The belief is the frame's goal, or with a
+    :class:`GoalFilter` the filtered one (fused in the click's eye pose)."""
     d = np.asarray(loop.predictor.predict(frame, g_now[None])[0][0], float)
     goal = tip_p + d
     if loop.supervisor is not None and not loop.supervisor.plausible(goal, t):
         return None
     if not np.all(np.isfinite(goal)):
         return None
+    if loop.goal_filter is not None:
+        off = np.array([disp[0], disp[1], 0.0])
+        goal = loop.goal_filter.update(goal - off, float(np.linalg.norm(d))) + off
     loop.belief_goal = goal
     return goal
 

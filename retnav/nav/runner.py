@@ -32,7 +32,13 @@ from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
 from retnav.nav.faults import FaultInjector, FaultyController, FaultyPredictor, FaultySensors
-from retnav.nav.loop import LoopState, control_periods, last_command, plane_px_to_mm
+from retnav.nav.loop import (
+    GoalFilter,
+    LoopState,
+    control_periods,
+    last_command,
+    plane_px_to_mm,
+)
 from retnav.nav.safety import Supervisor
 from retnav.nav.sensors import Sensors
 from retnav.runinfo import write_run_files
@@ -301,6 +307,12 @@ class Navigator:
             d = replace(d, seed=d.seed + trial)
         self.world.stage = Stage(d)
 
+    def _variance_at(self, distance_mm: float) -> np.ndarray:
+        """The artifact's per-axis validation variance (3,) mm^2 at a predicted distance (mm)."""
+        t = self.sigma2
+        v = t.variances_mm2[int(t.groups_for(np.array([distance_mm]))[0])]
+        return np.broadcast_to(np.asarray(v, float), (3,)).copy()
+
     def _geometry(self, predictor: Any, frame: np.ndarray, tip_p: np.ndarray,
                   goal_px: np.ndarray, trial: int, disp: np.ndarray | None = None) -> Any:
         """The geometry step: the chance constraint (robot frame, mm) fitted from ``frame``
@@ -440,6 +452,9 @@ class Navigator:
         loop.rcm_force_gain = app.sensors.rcm_force_gain if p_s0 is not None else 0.0
         loop.stiffness_mN_per_mm = sensors.sclera_stiffness_mN_per_mm
         loop.belief_goal = st.p + d[0]
+        q = app.belief.process_noise_mm
+        if q is not None and self.sigma2 is not None:
+            loop.goal_filter = GoalFilter(self._variance_at, float(q))
         if self._refits(ctrl):
             loop.refit = lambda fr, p, g_px, disp: self._geometry(predictor, fr, p, g_px,
                                                                   trial, disp)
