@@ -111,6 +111,12 @@ class GoalFilter:
         return self.g.copy()
 
 
+def eye_offset(disp: np.ndarray) -> np.ndarray:
+    """The tracked eye displacement disp (2,) mm as a robot-frame offset (3,) mm: the eye
+    drifts in the image plane, so its depth is unchanged."""
+    return np.array([disp[0], disp[1], 0.0])
+
+
 def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
     """Mask (H, W) uint8, 0 where the needle and its shadow may be (they move; the eye does
     not), from kinematics alone.
@@ -193,7 +199,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
             loop.tracker.update(frame, tracker_mask(cam, st.p, st.R, height))
             g_now = loop.tracker.goal_px
             disp = loop.tracker.displacement_mm()
-            p_s = loop.p_s0 + np.array([disp[0], disp[1], 0.0])
+            p_s = loop.p_s0 + eye_offset(disp)
             _move_retina(loop, disp)
         p_s = _rcm_from_force(loop, sensors, st, p_s)
         loop.p_s = None if p_s is None else np.asarray(p_s, float)
@@ -289,7 +295,7 @@ def _refit(loop: LoopState, frame: np.ndarray, g_now: np.ndarray, tip_p: np.ndar
     if new is None or why:
         return f"refit refused ({why}); try {loop.refit_tries} of {REFIT_TRIES}"
     loop.refit_s = wall
-    off = np.array([disp[0], disp[1], 0.0])
+    off = eye_offset(disp)
     # kept in the click's eye pose, as the first fit, so that the tracked eye moves it alike
     loop.chance, loop.chance_shift = new.shifted(-off), np.asarray(disp, float).copy()
     if hasattr(loop.ctrl, "set_chance"):
@@ -339,7 +345,7 @@ def _move_retina(loop: LoopState, disp: np.ndarray) -> None:
     if float(np.max(np.abs(disp - loop.chance_shift))) < CHANCE_SHIFT_STEP_MM:
         return
     loop.chance_shift = np.asarray(disp, float).copy()
-    loop.ctrl.set_chance(loop.chance.shifted(np.array([disp[0], disp[1], 0.0])))
+    loop.ctrl.set_chance(loop.chance.shifted(eye_offset(disp)))
 
 
 def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
@@ -355,7 +361,7 @@ def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
     if not np.all(np.isfinite(goal)):
         return None
     if loop.goal_filter is not None:
-        off = np.array([disp[0], disp[1], 0.0])
+        off = eye_offset(disp)
         goal = loop.goal_filter.update(goal - off, float(np.linalg.norm(d))) + off
     loop.belief_goal = goal
     return goal

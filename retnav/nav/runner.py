@@ -36,6 +36,7 @@ from retnav.nav.loop import (
     GoalFilter,
     LoopState,
     control_periods,
+    eye_offset,
     last_command,
     plane_px_to_mm,
 )
@@ -309,9 +310,7 @@ class Navigator:
 
     def _variance_at(self, distance_mm: float) -> np.ndarray:
         """The artifact's per-axis validation variance (3,) mm^2 at a predicted distance (mm)."""
-        t = self.sigma2
-        v = t.variances_mm2[int(t.groups_for(np.array([distance_mm]))[0])]
-        return np.broadcast_to(np.asarray(v, float), (3,)).copy()
+        return np.broadcast_to(self.sigma2.variances_for(np.array([distance_mm]))[0], (3,))
 
     def _geometry(self, predictor: Any, frame: np.ndarray, tip_p: np.ndarray,
                   goal_px: np.ndarray, trial: int, disp: np.ndarray | None = None) -> Any:
@@ -323,7 +322,7 @@ class Navigator:
         g = self.app.geometry
         prior = np.asarray(g.prior_center_eye_mm, float)
         if disp is not None:
-            prior = prior + np.array([disp[0], disp[1], 0.0])
+            prior = prior + eye_offset(disp)
         est = estimate_from_predictor(
             predictor, frame, tip_p, goal_px,
             # the eye frame as registered at set-up, moved by what the loop tracked since
