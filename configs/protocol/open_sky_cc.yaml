@@ -8,3 +8,4 @@ protocol:
   controller: open_sky
   n_goals: 20
   use_loose_stop: false
+  open_sky_replan: false   # beyond the paper: plan again at geometry.refit_distance_mm (docs/perception.md)

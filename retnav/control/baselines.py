@@ -10,6 +10,12 @@
   that the constraint allows (:func:`retnav.control.constraints.lift_to_feasible`), instead
   of failing.
 
+  Beyond the paper, ``replan_distance_mm`` gives the scheme a second look: the first period
+  in which the predicted distance has fallen to it, and again whenever a re-fitted retina
+  constraint arrives (:meth:`OpenSkyController.set_chance`), the plan is made anew from
+  where the tip is, to the goal predicted then. The network's depth is biased where the one
+  plan is made (2 mm) and nearly right 1 mm away (docs/perception.md).
+
 Both expose the :class:`retnav.control.mpc.MPCController` interface (``reset``, ``step``) and
 return :class:`retnav.control.mpc.MPCCommand`.
 """
@@ -59,11 +65,15 @@ class OpenSkyConfig(MPCConfig):
         switch_distance_mm: the straight-line phase ends this far from the predicted goal, mm.
         approach_speed_mm_s: straight-line cruise speed, mm/s (at most v_max_mm_s).
         approach_gain_per_s: velocity-servo bandwidth of the straight-line phase, 1/s.
+        replan_distance_mm: beyond the paper: plan again, from the tip, to the goal
+            predicted when the predicted distance first falls to this (mm), and on each new
+            retina constraint; ``None`` is the paper's one plan. Below switch_distance_mm.
     """
 
     switch_distance_mm: float = 2.0
     approach_speed_mm_s: float = 1.0
     approach_gain_per_s: float = 5.0
+    replan_distance_mm: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -74,6 +84,13 @@ class OpenSkyConfig(MPCConfig):
                 "approach_speed_mm_s",
                 self.approach_speed_mm_s,
                 f"at most v_max_mm_s ({self.v_max_mm_s})",
+            )
+        r = self.replan_distance_mm
+        if r is not None and not (0.0 < r < self.switch_distance_mm):
+            raise ConfigError(
+                "replan_distance_mm", r,
+                f"a distance in (0, switch_distance_mm = {self.switch_distance_mm}) mm, or "
+                "None for the paper's one plan",
             )
 
 
@@ -94,6 +111,10 @@ class OpenSkyController:
         self._p_s: np.ndarray | None = None
         self._chance: ChanceConstraintLike | None = None
         self._plan = None
+        self._replan = False          # a new constraint came: plan again at the next step
+        self._replanned_near = False  # the second look at replan_distance_mm is done
+        #: plans made after the first one (the second look and the re-fits), this trial
+        self.replans = 0
 
     @property
     def elapsed_s(self) -> float:
@@ -119,13 +140,18 @@ class OpenSkyController:
         self._elapsed = 0.0
         self._done = None
         self._plan = None
+        self._replan = self._replanned_near = False
+        self.replans = 0
 
     def set_chance(self, chance: ChanceConstraintLike | None) -> None:
-        """Replace the retina constraint (a re-fit nearer the goal); it shapes the one plan,
-        so it takes effect only while the plan is not yet made (the approach phase)."""
+        """Replace the retina constraint (a re-fit nearer the goal). It shapes the plan, so
+        it takes effect at the next plan: the one plan if it is not made yet; after it, only
+        with ``replan_distance_mm`` set, when the next step plans again under it."""
         if self.phase == "idle":
             raise ControlError("OpenSkyController.set_chance called before reset()")
         self._chance = chance if self.config.use_chance_constraint else None
+        if self.phase == "follow" and self.config.replan_distance_mm is not None:
+            self._replan = True
 
     def _finish(self, state: TipState | None, status: str, reason: str) -> MPCCommand:
         (log.warning if status == "safe_stop" else log.debug)("open-sky %s: %s", status, reason)
@@ -163,7 +189,8 @@ class OpenSkyController:
         )
         return project_control(np.concatenate([a_v, a_w]), cfg.a_max_mm_s2, cfg.alpha_max_rad_s2)
 
-    def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
+    def _solve(self, x: TipState, goal: np.ndarray) -> tuple | str:
+        """A plan (problem, result) from x to the goal's target, or why there is none."""
         cfg = self.config
         target = self._mpc.plan_target(goal, self._chance)  # the MPC's lift, one policy
         prob = NavigationProblem(cfg, x, target, self._p_s, self._chance)
@@ -173,19 +200,39 @@ class OpenSkyController:
             or res.evaluation.eq_max > cfg.max_rcm_violation_mm
             or (res.evaluation.ineq_max > cfg.max_ineq_violation)
         ):
-            return self._finish(
-                x,
-                "safe_stop",
-                f"safe_stop: open-sky plan failed "
-                f"({res.status}, rcm {res.evaluation.eq_max:.3g} mm, "
-                f"ineq {res.evaluation.ineq_max:.3g})",
-            )
+            return (f"{res.status}, rcm {res.evaluation.eq_max:.3g} mm, "
+                    f"ineq {res.evaluation.ineq_max:.3g}")
         # the plan is followed with feedback: make sure its gains are at the solution
-        res = self._mpc.solver.feedback_gains(prob, res)
-        self._plan = (prob, res)
+        return prob, self._mpc.solver.feedback_gains(prob, res)
+
+    def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
+        plan = self._solve(x, goal)
+        if isinstance(plan, str):
+            return self._finish(x, "safe_stop", f"safe_stop: open-sky plan failed ({plan})")
+        self._plan = plan
         self._t_plan = 0.0
         self.phase = "follow"
         return None
+
+    def _maybe_replan(self, x: TipState, goal: np.ndarray, distance_mm: float) -> None:
+        """The second look: plan again from x (a new constraint, or the first period at
+        ``replan_distance_mm``). A failed re-plan keeps the plan being followed, which was
+        feasible: the tip is no less safe for the look."""
+        r = self.config.replan_distance_mm
+        near = not self._replanned_near and math.isfinite(distance_mm) and distance_mm <= r
+        if not (self._replan or near):
+            return
+        self._replan = False
+        self._replanned_near = True
+        if goal.shape != (3,) or not np.isfinite(goal).all():
+            return
+        plan = self._solve(x, goal)
+        if isinstance(plan, str):
+            log.info("open-sky re-plan failed (%s); the first plan goes on", plan)
+            return
+        self._plan = plan
+        self._t_plan = 0.0
+        self.replans += 1
 
     def _follow(self, x: TipState) -> np.ndarray | None:
         """Feedback tracking of the stored plan at the current plan time (None: finished)."""
@@ -211,8 +258,9 @@ class OpenSkyController:
     ) -> MPCCommand:
         """One control period (arguments as :meth:`MPCController.step`).
 
-        In the follow phase the goal prediction is ignored, as in the paper; the plan ends
-        the navigation ("reached: open-sky plan completed").
+        In the follow phase the goal prediction is ignored, as in the paper, except for the
+        second look (``replan_distance_mm``); the plan ends the navigation ("reached:
+        open-sky plan completed").
         """
         cfg = self.config
         if self.phase == "idle":
@@ -254,6 +302,11 @@ class OpenSkyController:
             stop = self._plan_once(state_estimate, goal)
             if stop is not None:
                 return stop
+        elif self.config.replan_distance_mm is not None:
+            if p_s is not None and self._p_s is not None:
+                self._p_s = np.asarray(p_s, dtype=float)
+            self._maybe_replan(state_estimate, np.asarray(predicted_goal_p, float).reshape(-1),
+                               float(predicted_distance_mm))
         u = self._follow(state_estimate)
         if u is None:
             return self._finish(state_estimate, "reached", "reached: open-sky plan completed")
@@ -279,7 +332,8 @@ CONTROLLER_KINDS = ("mpc", "no_cc", "open_sky", "open_sky_no_cc")
 
 
 def make_controller(
-    kind: str, config: MPCConfig, approach_speed_mm_s: float = 1.0
+    kind: str, config: MPCConfig, approach_speed_mm_s: float = 1.0,
+    replan_distance_mm: float | None = None,
 ) -> MPCController | OpenSkyController:
     """The controller of a protocol, from one :class:`MPCConfig`.
 
@@ -287,10 +341,13 @@ def make_controller(
         kind: ``mpc`` (chance-constrained MPC), ``no_cc`` (MPC without the chance
             constraint), ``open_sky`` (straight line to 2 mm, then one DDP plan, with the
             chance constraint) or ``open_sky_no_cc``.
-        config: the MPC settings; the open-sky scheme reuses them for its one plan (it never
-            re-plans, so the funnel does not apply to it).
+        config: the MPC settings; the open-sky scheme reuses them for its plan (it does not
+            re-plan every period, so the funnel does not apply to it).
         approach_speed_mm_s: the open-sky straight-line speed, mm/s (capped at
             ``config.v_max_mm_s``).
+        replan_distance_mm: the open-sky scheme's second look
+            (:attr:`OpenSkyConfig.replan_distance_mm`; None: the paper's one plan). The MPC
+            kinds re-plan every period and ignore it.
 
     Raises:
         ConfigError: an unknown ``kind``.
@@ -302,6 +359,7 @@ def make_controller(
     if kind in ("open_sky", "open_sky_no_cc"):
         fields = {f.name: getattr(config, f.name) for f in dataclass_fields(MPCConfig)}
         fields.update(use_chance_constraint=kind == "open_sky",
-                      approach_speed_mm_s=min(approach_speed_mm_s, config.v_max_mm_s))
+                      approach_speed_mm_s=min(approach_speed_mm_s, config.v_max_mm_s),
+                      replan_distance_mm=replan_distance_mm)
         return OpenSkyController(OpenSkyConfig(**fields))
     raise ConfigError("protocol.controller", kind, "one of " + ", ".join(CONTROLLER_KINDS))

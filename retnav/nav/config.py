@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from retnav.control.baselines import CONTROLLER_KINDS
+from retnav.control.baselines import CONTROLLER_KINDS, OpenSkyConfig
 from retnav.control.costs import CostWeights
 from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
@@ -186,6 +186,10 @@ class ProtocolConfig:
             loose_stop_xy_px), the paper's "300 um" condition.
         loose_stop_distance_mm, loose_stop_xy_px: that condition's thresholds.
         max_duration_s: a trial that has not stopped by then is a timeout.
+        open_sky_replan: beyond the paper, for the open-sky controllers: plan a second time
+            when the predicted distance first falls to ``geometry.refit_distance_mm`` (with
+            the constraint, under the retina fitted again there), instead of following the
+            one plan made at 2 mm to its end (docs/perception.md).
         track_drift: track the goal and the RCM point with optical flow.
         drift_seed_per_trial: each trial draws its own stage motion (seed = drift.seed + i).
         record: write one MCAP per trial (image, tip pose, goal, plan, force, clearance).
@@ -205,6 +209,7 @@ class ProtocolConfig:
     loose_stop_distance_mm: float = 0.3
     loose_stop_xy_px: float = 2.3
     max_duration_s: float = 30.0
+    open_sky_replan: bool = False
     track_drift: bool = False
     drift_seed_per_trial: bool = True
     record: bool = False
@@ -247,8 +252,12 @@ class ProtocolConfig:
         number(f"{prefix}loose_stop_xy_px", self.loose_stop_xy_px, 0.01, 100.0, unit=" px")
         number(f"{prefix}max_duration_s", self.max_duration_s, 1.0, 600.0, unit=" s")
         for name in ("same_goal", "use_loose_stop", "track_drift", "drift_seed_per_trial",
-                     "record"):
+                     "record", "open_sky_replan"):
             boolean(f"{prefix}{name}", getattr(self, name))
+        if self.open_sky_replan and not self.controller.startswith("open_sky"):
+            raise ConfigError(f"{prefix}open_sky_replan", self.open_sky_replan,
+                              f"false for controller {self.controller!r} (it re-plans every "
+                              "period); only the open_sky controllers take it")
         integer(f"{prefix}record_every", self.record_every, lo=1)
 
 
@@ -447,6 +456,7 @@ class NavigateApp(WorldApp):
         self.protocol.validate()
         self.geometry.validate()
         self.belief.validate()
+        self._check_replan()
         self._check_controller()
         self.tracking.validate()
         self.sensors.validate()
@@ -457,6 +467,18 @@ class NavigateApp(WorldApp):
         for name in ("noise", "progress", "report"):
             boolean(name, getattr(self, name))
         return self
+
+    def _check_replan(self) -> None:
+        """``protocol.open_sky_replan`` plans again at ``geometry.refit_distance_mm``, which
+        must then be set, and nearer than the scheme's one plan (its switch distance)."""
+        if not self.protocol.open_sky_replan:
+            return
+        switch = OpenSkyConfig().switch_distance_mm
+        r = self.geometry.refit_distance_mm
+        if r is None or not r < switch:
+            raise ConfigError("geometry.refit_distance_mm", r,
+                              f"a distance under the open-sky switch distance ({switch} mm) "
+                              "with protocol.open_sky_replan=true, or set that to false")
 
     def _check_controller(self) -> None:
         """Refuse a ``controller.*`` value that another group owns (see

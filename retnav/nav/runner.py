@@ -58,8 +58,8 @@ TRIAL_FIELDS = (
     "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "landed", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
-    "geometry_s", "refit_s", "n_periods", "mean_solve_ms", "max_solve_ms", "median_period_wall_ms",
-    "median_loop_ms",
+    "geometry_s", "refit_s", "replans", "n_periods", "mean_solve_ms", "max_solve_ms",
+    "median_period_wall_ms", "median_loop_ms",
     "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
 
@@ -116,6 +116,7 @@ class TrialResult:
     max_drift_mm: float = 0.0
     geometry_s: float = 0.0
     refit_s: float = math.nan         # wall s of the re-fit nearer the goal (NaN: none ran)
+    replans: int = 0                  # the open-sky scheme's plans after its first one
     n_periods: int = 0
     mean_solve_ms: float = math.nan
     max_solve_ms: float = math.nan
@@ -286,7 +287,10 @@ class Navigator:
         :meth:`NavigateApp.controller_config`'s settings."""
         from retnav.control import make_controller
 
-        return make_controller(self.app.protocol.controller, self.app.controller_config())
+        app = self.app
+        replan = app.geometry.refit_distance_mm if app.protocol.open_sky_replan else None
+        return make_controller(app.protocol.controller, app.controller_config(),
+                               replan_distance_mm=replan)
 
     def _uses_chance(self) -> bool:
         return self.app.protocol.controller in ("mpc", "open_sky")
@@ -294,12 +298,14 @@ class Navigator:
     def _refits(self, ctrl: Any) -> bool:
         """Whether the trial fits the retina again at ``geometry.refit_distance_mm``: only
         with the constraint, and for the open-sky scheme only at or beyond its switch
-        distance, since a re-fit after its one plan would change nothing but hold the tip."""
+        distance, or with its second plan (``protocol.open_sky_replan``), since a re-fit
+        after its one plan would change nothing but hold the tip."""
         r = self.app.geometry.refit_distance_mm
         if r is None or not self._uses_chance():
             return False
         switch = getattr(ctrl.config, "switch_distance_mm", None)
-        return switch is None or r >= switch - 1e-9
+        replans = getattr(ctrl.config, "replan_distance_mm", None) is not None
+        return switch is None or replans or r >= switch - 1e-9
 
     # ------------------------------------------------------------------ one trial
     def _reset_stage(self, trial: int) -> None:
@@ -502,6 +508,7 @@ class Navigator:
         res.n_periods = len(forces)
         if loop.refit_s is not None:
             res.refit_s = float(loop.refit_s)
+        res.replans = int(getattr(loop.ctrl, "replans", 0))
         status = cmd.status if cmd is not None and cmd.done else "timeout"
         res.status, res.reason = status, (cmd.reason if cmd is not None else "")
         res.reached = status == "reached"

@@ -241,6 +241,53 @@ def test_open_sky_scheme() -> None:
     assert worst_g < 0.0
 
 
+@pytest.mark.parametrize("replan", [None, 1.0])
+def test_open_sky_second_look_corrects_a_goal_biased_where_the_one_plan_is_made(replan) -> None:
+    """The goal reads 0.4 mm too high while the tip is farther than 1.5 mm (the network's
+    bias at the switch distance): the paper's one plan ends 0.4 mm over the goal's hover
+    point; the second look at 1 mm plans once more, from the tip, to the goal read there,
+    and ends on the hover point, the constraint met throughout."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0, replan_distance_mm=replan))
+    ctrl.reset(sc.x0, sc.goal, None, sc.chance)
+    up = np.array([0.0, 0.0, 0.4])
+
+    def goal_fn(x):
+        return sc.goal + (up if np.linalg.norm(sc.goal - x.p) > 1.5 else 0.0)
+
+    x, cmds, worst_g, _ = _run(ctrl, sc, goal_fn=goal_fn, max_steps=1200)
+    assert cmds[-1].status == "reached" and "completed" in cmds[-1].reason
+    assert worst_g < 0.0
+    plans = {c.plan.tobytes() for c in cmds if c.plan is not None and c.plan.size}
+    miss = float(np.linalg.norm(x.p - sc.hover))
+    if replan is None:
+        assert ctrl.replans == 0 and len(plans) == 1 and 0.35 < miss < 0.45
+    else:
+        assert ctrl.replans == 1 and len(plans) == 2 and miss < 0.02
+
+
+def test_open_sky_replans_under_a_new_constraint_only_when_asked() -> None:
+    """A re-fitted constraint during the follow phase is planned under at the next step
+    with ``replan_distance_mm``; without it, the plan made at 2 mm goes on unchanged."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+    for replan, expect in ((None, 0), (0.5, 1)):
+        ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0,
+                                               replan_distance_mm=replan))
+        ctrl.reset(sc.x0, sc.goal, None, sc.chance)
+        x = sc.x0
+        while ctrl.phase != "follow":
+            x = _world_step(x, ctrl.step(x, sc.goal, float(np.linalg.norm(sc.goal - x.p))).u)
+        ctrl.set_chance(sc.chance)  # far from the goal: only the new constraint replans
+        ctrl.step(x, sc.goal, float(np.linalg.norm(sc.goal - x.p)))
+        assert ctrl.replans == expect
+
+
+def test_open_sky_replan_distance_must_be_nearer_than_the_switch() -> None:
+    with pytest.raises(ConfigError, match="replan_distance_mm") as err:
+        OpenSkyConfig(replan_distance_mm=2.5)
+    assert "2.5" in str(err.value) and "switch_distance_mm" in str(err.value)
+
+
 def test_lift_to_feasible_finds_the_lowest_allowed_point_above() -> None:
     """A sphere of radius 10 mm about (0, 0, 10) shrunk to 9.7 mm (a constraint 0.3 mm
     above the retina): a point on the retina is lifted to 0.3 mm, plus the margin."""

@@ -287,6 +287,47 @@ def test_a_refit_near_the_goal_undoes_a_depth_bias_at_the_start(tmp_path, protoc
     assert after.final_clearance_mm < before.final_clearance_mm - 0.3
 
 
+def test_the_open_sky_second_look_undoes_a_bias_where_its_one_plan_is_made(tmp_path,
+                                                                           far_biased) -> None:
+    """Depth biased +0.5 mm out to 1.5 mm: wrong at the click and at the open-sky switch
+    (2 mm), so the one fit and the one plan both hold the tip ~0.5 mm up. With
+    ``protocol.open_sky_replan`` the retina is fitted again at 0.8 mm, the plan made again
+    from there, and the tip lands."""
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    out = {}
+    for replan in ("false", "true"):
+        nav = Navigator(_app(tmp_path, "open_sky_cc", 1, "geometry.refit_distance_mm=0.8",
+                             f"protocol.open_sky_replan={replan}"))
+        g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
+        res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
+        pred = far_biased(nav.predictor_for_trial(0), bias=0.5, far_mm=1.5)
+        run = nav.begin(0, g, res, tr, predictor=pred)
+        nav.finish(run, last_command(run.periods))
+        out[replan] = res
+    one, two = out["false"], out["true"]
+    assert one.replans == 0 and np.isnan(one.refit_s) and one.final_clearance_mm > 0.4, one
+    assert two.replans >= 1 and np.isfinite(two.refit_s)
+    assert two.landed and not two.hit, (two.final_clearance_mm, two.xy_error_mm)
+
+
+@pytest.mark.parametrize("extra, field", [
+    (("protocol.open_sky_replan=true",), "protocol.open_sky_replan"),
+    (("geometry.refit_distance_mm=null",), "geometry.refit_distance_mm"),
+    (("geometry.refit_distance_mm=2.5",), "geometry.refit_distance_mm"),
+])
+def test_a_second_look_without_a_nearer_distance_or_on_the_mpc_is_refused(tmp_path, extra,
+                                                                          field) -> None:
+    from retnav.errors import ConfigError
+
+    protocol = "intact_mpc_300um" if extra[0].startswith("protocol.") else "open_sky_cc"
+    more = () if protocol == "intact_mpc_300um" else ("protocol.open_sky_replan=true",)
+    with pytest.raises(ConfigError) as err:
+        _app(tmp_path, protocol, 1, *extra, *more)
+    assert err.value.field == field
+
+
 def test_a_refit_distance_out_of_range_is_refused(tmp_path) -> None:
     from retnav.errors import ConfigError
 
