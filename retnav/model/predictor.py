@@ -130,6 +130,9 @@ class NetworkPredictor:
         self.light_px: np.ndarray | None = None
         self.light_cond = bool(fov.get("light_cond", False))
         self.light_mm: np.ndarray | None = None
+        # the calibrated pose, before follow_eye moves it with the tracked eye
+        self._light_px0: np.ndarray | None = None
+        self._light_mm0: np.ndarray | None = None
         self._tip: Callable[[], np.ndarray] | None = None
         self.tip_factors: tuple[int, ...] = tuple(int(k) for k in fov.get("tip_factors", ()))
         self._tip_px: Callable[[], np.ndarray] | None = None
@@ -192,6 +195,7 @@ class NetworkPredictor:
     def set_light_mm(self, light_mm: np.ndarray) -> None:
         """The light pipe's calibrated tip (3,) mm, robot frame (``Sensors.light_mm``)."""
         self.light_mm = check_light_mm(light_mm)
+        self._light_mm0 = self.light_mm.copy()
 
     def set_tip_source(self, tip_mm: Callable[[], np.ndarray]) -> None:
         """Where :meth:`predict` reads the tip (3,) mm, robot frame: e.g. this period's
@@ -214,6 +218,18 @@ class NetworkPredictor:
         """The light pipe's tip (2,) px (u right, v down) in the full-resolution frame, as a
         calibration gives it (``Sensors.light_px``); used by light-aligned artifacts."""
         self.light_px = check_light_px(light_px)
+        self._light_px0 = self.light_px.copy()
+
+    def follow_eye(self, shift_px: np.ndarray, shift_mm: np.ndarray) -> None:
+        """Move the calibrated light pipe with the tracked eye: shift_px (2,) px in the
+        frame, shift_mm (3,) mm robot frame, from the calibration's pose. The pipe sits in
+        the eye, so it drifts and jumps with it; a pipe left where it was calibrated turns
+        the light-aligned fovea by about shift / distance to the pipe (8 degrees for a
+        1.5 mm jump with the pipe 10 mm from the goal) and shifts the shadow's scale."""
+        if self._light_px0 is not None:
+            self.light_px = self._light_px0 + np.asarray(shift_px, float).reshape(2)
+        if self._light_mm0 is not None:
+            self.light_mm = self._light_mm0 + np.asarray(shift_mm, float).reshape(3)
 
     def predict_views(self, views: np.ndarray, goal_px: np.ndarray,
                       angle: np.ndarray | None = None, light: np.ndarray | None = None

@@ -201,6 +201,8 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
             disp = loop.tracker.displacement_mm()
             p_s = loop.p_s0 + eye_offset(disp)
             _move_retina(loop, disp)
+            if hasattr(loop.predictor, "follow_eye"):
+                loop.predictor.follow_eye(g_now - loop.tracker.goal0, eye_offset(disp))
         p_s = _rcm_from_force(loop, sensors, st, p_s)
         loop.p_s = None if p_s is None else np.asarray(p_s, float)
         if not (0 <= g_now[0] < cam.width and 0 <= g_now[1] < cam.height):
@@ -360,9 +362,15 @@ def _predict_goal(loop: LoopState, frame: np.ndarray, g_now: np.ndarray,
         return None
     if not np.all(np.isfinite(goal)):
         return None
-    if loop.goal_filter is not None:
+    f = loop.goal_filter
+    if f is not None:
         off = eye_offset(disp)
-        goal = loop.goal_filter.update(goal - off, float(np.linalg.norm(d))) + off
+        if loop.tracker is None or loop.tracker.locked or f.g is None:
+            goal = f.update(goal - off, float(np.linalg.norm(d))) + off
+        else:
+            # lock lost: the goal pixel shows where the eye was, not the goal, and the
+            # filter would remember that reading for ~1 s after the lock is regained
+            goal = f.g + off
     loop.belief_goal = goal
     return goal
 

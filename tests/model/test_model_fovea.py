@@ -251,6 +251,16 @@ def test_light_conditioned_artifact_reads_the_pipe_and_the_encoders_tip(tmp_path
         tip[0] = np.array([0.0, 0.0, 3.0])
     with pytest.raises(ConfigError, match="light_mm"):
         pred.set_light_mm(np.array([1.0, 2.0]))
+    # the pipe sits in the eye: moved with the tracked eye, the fovea's turn is unchanged for
+    # the moved goals (a translation of both), and it is undone by a zero shift
+    shift_px, shift_mm = np.array([30.0, -20.0]), np.array([0.66, -0.44, 0.0])
+    pred.follow_eye(shift_px, shift_mm)
+    assert np.allclose(pred.light_px, [630.0, 180.0]) and np.allclose(pred.light_mm,
+                                                                      pipe + shift_mm)
+    assert np.allclose(light_angle(goals + shift_px, pred.light_px),
+                       light_angle(goals, np.array([600.0, 200.0])))
+    pred.follow_eye(np.zeros(2), np.zeros(3))
+    assert np.allclose(pred.light_px, [600.0, 200.0]) and np.allclose(pred.light_mm, pipe)
 
 
 @pytest.mark.parametrize("angle", [0.0, 0.9])

@@ -109,3 +109,37 @@ def test_a_bad_process_noise_is_refused(tmp_path) -> None:
 
     with pytest.raises(ConfigError, match="belief.process_noise_mm"):
         load("navigate", ["belief.process_noise_mm=-0.1", f"output_dir={tmp_path}"])
+
+
+class _Predictor:
+    def __init__(self, d: np.ndarray) -> None:
+        self.d = np.asarray(d, float)
+
+    def predict(self, image, goal_px):
+        return self.d[None].copy(), None
+
+
+class _Tracker:
+    locked = True
+
+
+def test_while_the_lock_is_lost_the_filter_keeps_its_goal() -> None:
+    """The goal pixel of a lost lock shows where the eye was: its reading (here 1 mm off)
+    must not enter the filter, whose memory would carry it past the re-acquisition."""
+    from retnav.nav.loop import LoopState, _predict_goal
+
+    f = GoalFilter(lambda d: np.full(3, 0.01), q_mm=0.01)
+    tracker = _Tracker()
+    loop = LoopState(_Predictor([0.0, 0.0, -1.0]), None, tracker, np.zeros(3), goal_filter=f)
+    tip, frame, g_px, disp = np.array([0.0, 0.0, 2.0]), np.zeros((4, 4, 3)), np.zeros(2), \
+        np.array([0.2, -0.1])
+    for _ in range(5):
+        before = _predict_goal(loop, frame, g_px, tip, 0.0, disp)
+    np.testing.assert_allclose(before, [0.0, 0.0, 1.0], atol=1e-12)
+    tracker.locked = False
+    loop.predictor = _Predictor([1.0, 0.0, -1.0])
+    for _ in range(5):
+        held = _predict_goal(loop, frame, g_px, tip, 0.0, disp)
+    np.testing.assert_allclose(held, before, atol=1e-12)
+    tracker.locked = True  # regained: the readings count again
+    assert _predict_goal(loop, frame, g_px, tip, 0.0, disp)[0] > before[0] + 0.1

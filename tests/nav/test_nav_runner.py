@@ -328,6 +328,39 @@ def test_a_second_look_without_a_nearer_distance_or_on_the_mpc_is_refused(tmp_pa
     assert err.value.field == field
 
 
+class _EyeFollowingSpy:
+    """The oracle, recording what the loop tells a network about the tracked eye."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.shifts = inner, []
+
+    def predict(self, image, goal_px):
+        return self.inner.predict(image, goal_px)
+
+    def follow_eye(self, shift_px, shift_mm) -> None:
+        self.shifts.append((np.array(shift_px, float), np.array(shift_mm, float)))
+
+
+def test_the_loop_moves_the_light_pipe_with_the_tracked_eye(tmp_path) -> None:
+    """Under drift the loop hands the predictor the tracked eye's shift every period: in px
+    the goal pixel's motion since the click, in mm its robot-frame offset (no depth)."""
+    from retnav.nav.loop import eye_offset, last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    nav = Navigator(_app(tmp_path, "intact_drift_300um", 1))
+    g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
+    res, tr = TrialResult("intact_drift_300um", 0, *g), TrialTrace(goal_px=g)
+    spy = _EyeFollowingSpy(nav.predictor_for_trial(0))
+    run = nav.begin(0, g, res, tr, predictor=spy)
+    nav.finish(run, last_command(run.periods))
+    tracker = run.loop.tracker
+    assert len(spy.shifts) >= res.n_periods > 10  # every period
+    px, mm = spy.shifts[-1]
+    np.testing.assert_allclose(px, tracker.goal_px - tracker.goal0)
+    np.testing.assert_allclose(mm, eye_offset(tracker.displacement_mm()))
+    assert max(float(np.abs(p).max()) for p, _ in spy.shifts) > 1.0  # the eye moved > 1 px
+
+
 def test_a_refit_distance_out_of_range_is_refused(tmp_path) -> None:
     from retnav.errors import ConfigError
 
