@@ -224,8 +224,9 @@ class NetworkPredictor:
         """Move the calibrated light pipe with the tracked eye: shift_px (2,) px in the
         frame, shift_mm (3,) mm robot frame, from the calibration's pose. The pipe sits in
         the eye, so it drifts and jumps with it; a pipe left where it was calibrated turns
-        the light-aligned fovea by about shift / distance to the pipe (8 degrees for a
-        1.5 mm jump with the pipe 10 mm from the goal) and shifts the shadow's scale."""
+        the light-aligned fovea by up to shift / the pipe's distance from the goal in the
+        image (14 degrees for a 1.5 mm jump, the pipe's tip 265 px away) and shifts the
+        shadow's scale."""
         if self._light_px0 is not None:
             self.light_px = self._light_px0 + np.asarray(shift_px, float).reshape(2)
         if self._light_mm0 is not None:
