@@ -31,6 +31,12 @@ __all__ = ["FlowConfig", "GoalTracker", "Shift", "estimate_shift", "register_glo
 #: The re-acquisition's Lucas-Kanade accepts flows this many times further from their mean.
 REACQUIRE_INLIER_GAIN = 4.0
 
+#: After a jump, the re-acquisition's Lucas-Kanade (the motion near the goal) may differ from
+#: the global registration (the window's mean motion) by this fraction of the shift, beyond
+#: ``max_step_px``: an intact eye's optics move the view unevenly (measured: 7 px apart at a
+#: 118 px shift, 2.6 mm from the click, on eye 102), and the two are not wrong for differing.
+REACQUIRE_REL_TOL = 0.1
+
 #: How far (px) around a changed pixel corners are dropped.
 CHANGE_DILATE_PX = 15
 
@@ -237,7 +243,8 @@ class GoalTracker:
             if not res.ok:
                 local = replace(self.cfg, inlier_px=REACQUIRE_INLIER_GAIN * self.cfg.inlier_px)
                 res = estimate_shift(self.ref0, frame, self.goal0, local, m, guess)
-        if res.ok and float(np.linalg.norm(res.shift_px - guess)) <= self.cfg.max_step_px:
+        tol = self.cfg.max_step_px + REACQUIRE_REL_TOL * float(np.linalg.norm(guess))
+        if res.ok and float(np.linalg.norm(res.shift_px - guess)) <= tol:
             self.ref, self.base, self.shift = self.ref0, np.zeros(2), res.shift_px
             self.locked = True
         else:

@@ -5,7 +5,7 @@ import pytest
 from retnav.configs import load
 from retnav.errors import ConfigError
 from retnav.sim.world import World
-from retnav.tracking.flow import GoalTracker, estimate_shift
+from retnav.tracking.flow import FlowConfig, GoalTracker, estimate_shift
 
 
 def _texture(seed=0, hw=(480, 640)):
@@ -127,3 +127,29 @@ def test_the_lock_is_lost_on_a_blank_frame_and_regained_after(world):
     tracker.update(_render(w, off))
     assert tracker.locked
     assert np.linalg.norm(tracker.goal_px - goal - _true_shift(w, goal, off)) <= 1.0
+
+
+
+
+@pytest.mark.parametrize("off_px, regained", [(0.0, True), (7.3, True), (25.0, False)])
+def test_reacquisition_accepts_a_registration_a_few_percent_off_the_goals_motion(
+        monkeypatch, off_px, regained):
+    """After a 118 px jump the global registration answers the mean motion of its window,
+    which an intact eye's optics move unevenly: on eye 102 it was 7.3 px from the motion
+    near the goal, where Lucas-Kanade refines it, and a fixed 6 px agreement test lost the
+    lock for good. Agreement within 6 px + 10 % of the shift holds; 25 px off is refused."""
+    import retnav.tracking.flow as flow
+
+    ref = _texture(3)
+    goal, t = np.array([320.0, 240.0]), np.array([-108.0, 47.0])
+    cur = cv2.warpAffine(ref, np.float32([[1, 0, t[0]], [0, 1, t[1]]]), ref.shape[::-1],
+                         flags=cv2.INTER_CUBIC)
+    monkeypatch.setattr(flow, "register_global",
+                        lambda *a, **k: (t + np.array([off_px, 0.0]), 0.5))
+    # no change mask: on this texture a guess 7 px off marks every pixel as changed
+    tracker = GoalTracker(FlowConfig(change_threshold=0.0))
+    tracker.reset(ref, goal)
+    tracker.update(cur)
+    assert tracker.n_reacquired == 1 and tracker.locked == regained
+    if regained:
+        assert np.linalg.norm(tracker.goal_px - goal - t) <= 0.1
