@@ -21,7 +21,9 @@ class FlowConfig:
         min_points: fewest surviving corners for an estimate that holds.
         margin_px: border (px) kept clear of the image edge.
         max_step_px: a change of the estimate larger than this between two frames is
-            verified by a global registration before it is believed (px).
+            verified by a global registration before it is believed (px); the refined
+            answer must then agree with the registration's within this plus
+            ``flow.REACQUIRE_REL_TOL`` (10 %) of the shift.
         reacquire_size: side (px) of the square window around the goal that the global
             registration (phase correlation against the frame at the click) compares.
         min_response: the least phase-correlation peak for a registration that holds.
