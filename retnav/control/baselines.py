@@ -277,6 +277,8 @@ class OpenSkyController:
         if self._elapsed >= cfg.max_duration_s - 1e-9:
             return self._finish(state_estimate, "timeout", f"timeout: {self._elapsed:.2f} s")
         t0 = time.perf_counter()
+        if p_s is not None and self._p_s is not None:
+            self._p_s = np.asarray(p_s, dtype=float)  # the tracked incision, for any plan
         if self.phase == "approach":
             goal = np.asarray(predicted_goal_p, dtype=float).reshape(-1)
             if (
@@ -287,8 +289,6 @@ class OpenSkyController:
                 return self._finish(
                     state_estimate, "safe_stop", "safe_stop: goal prediction is not finite"
                 )
-            if p_s is not None and self._p_s is not None:
-                self._p_s = np.asarray(p_s, dtype=float)
             if float(np.linalg.norm(goal - state_estimate.p)) > cfg.switch_distance_mm + 1e-3:
                 u = self._approach(state_estimate, goal)
                 self._elapsed += cfg.control_period_s
@@ -303,8 +303,6 @@ class OpenSkyController:
             if stop is not None:
                 return stop
         elif self.config.replan_distance_mm is not None:
-            if p_s is not None and self._p_s is not None:
-                self._p_s = np.asarray(p_s, dtype=float)
             self._maybe_replan(state_estimate, np.asarray(predicted_goal_p, float).reshape(-1),
                                float(predicted_distance_mm))
         u = self._follow(state_estimate)
