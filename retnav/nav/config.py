@@ -473,7 +473,7 @@ class NavigateApp(WorldApp):
         must then be set, and nearer than the scheme's one plan (its switch distance)."""
         if not self.protocol.open_sky_replan:
             return
-        switch = OpenSkyConfig().switch_distance_mm
+        switch = OpenSkyConfig.switch_distance_mm  # the scheme's default; not configurable
         r = self.geometry.refit_distance_mm
         if r is None or not r < switch:
             raise ConfigError("geometry.refit_distance_mm", r,
