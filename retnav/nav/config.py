@@ -21,6 +21,8 @@ from retnav.validate import boolean, choice, integer, interval, number, vector
 
 PREDICTOR_KINDS = ("oracle", "network")
 CONTROLLERS = CONTROLLER_KINDS
+#: Sources of the loose stop's XY error (``protocol.loose_stop_xy_from``).
+LOOSE_STOP_XY_FROM = ("belief", "camera")
 #: The paper's Table I (mean X error mm, mean Y error mm, mean time s or None, hits of 20).
 PAPER_TABLE_I: dict[str, dict[str, Any]] = {
     "open_sky_no_cc": {"label": "open-sky, without chance constraint (eyes 1 / 2)",
@@ -185,6 +187,11 @@ class ProtocolConfig:
         use_loose_stop: also stop on (distance < loose_stop_distance_mm and XY error <
             loose_stop_xy_px), the paper's "300 um" condition.
         loose_stop_distance_mm, loose_stop_xy_px: that condition's thresholds.
+        loose_stop_xy_from: where that condition's XY error comes from. ``belief`` (the
+            default): the believed goal less the encoder tip, in px at the microscope's
+            scale, as the paper's network gives it, with no robot-to-camera calibration.
+            ``camera``: the encoder tip projected by the hand-eye calibration, with its
+            error (``sensors.tip_px_error_px``), against the tracked goal pixel.
         max_duration_s: a trial that has not stopped by then is a timeout.
         open_sky_replan: beyond the paper, for the open-sky controllers: plan a second time
             when the predicted distance first falls to ``geometry.refit_distance_mm`` (with
@@ -208,6 +215,7 @@ class ProtocolConfig:
     use_loose_stop: bool = True
     loose_stop_distance_mm: float = 0.3
     loose_stop_xy_px: float = 2.3
+    loose_stop_xy_from: str = "belief"
     max_duration_s: float = 30.0
     open_sky_replan: bool = False
     track_drift: bool = False
@@ -250,6 +258,7 @@ class ProtocolConfig:
         number(f"{prefix}loose_stop_distance_mm", self.loose_stop_distance_mm, 0.001, 2.0,
                unit=" mm")
         number(f"{prefix}loose_stop_xy_px", self.loose_stop_xy_px, 0.01, 100.0, unit=" px")
+        choice(f"{prefix}loose_stop_xy_from", self.loose_stop_xy_from, LOOSE_STOP_XY_FROM)
         number(f"{prefix}max_duration_s", self.max_duration_s, 1.0, 600.0, unit=" s")
         for name in ("same_goal", "use_loose_stop", "track_drift", "drift_seed_per_trial",
                      "record", "open_sky_replan"):

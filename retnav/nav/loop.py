@@ -75,6 +75,7 @@ class LoopState:
     refit_s: float | None = None               # wall s of the accepted re-fit
     refit_tries: int = 0                       # re-fits made (accepted or refused)
     goal_filter: GoalFilter | None = None      # belief.process_noise_mm; None: frame by frame
+    loose_stop_xy_from: str = "belief"         # protocol.loose_stop_xy_from
 
 
 @dataclass
@@ -156,6 +157,21 @@ def plane_px_to_mm(camera: Any, z_mm: float) -> Callable[[np.ndarray], np.ndarra
     return to_mm
 
 
+def stop_xy_px(source: str, sensors: Sensors, d: np.ndarray, g_now: np.ndarray,
+               goal_z_mm: float) -> float:
+    """The loose stop's XY tip error (px), from ``source`` (``protocol.loose_stop_xy_from``).
+
+    ``belief``: |d_xy| (d (3,) mm, the believed goal less the encoder tip, robot frame) at
+    the microscope's scale at the believed goal's height ``goal_z_mm``: what the network
+    says, with no hand-eye calibration. ``camera``: the encoder tip projected by the
+    hand-eye calibration, with its error (:meth:`Sensors.tip_px`), against the goal pixel
+    ``g_now`` (2,) px. Never the tip's exact projection: that is the world's truth.
+    """
+    if source == "camera":
+        return float(np.hypot(*(sensors.tip_px() - np.asarray(g_now, float))))
+    return float(np.hypot(d[0], d[1]) / float(sensors.camera.mm_per_px_at(goal_z_mm)))
+
+
 def last_command(periods: Iterator[Any]) -> Any:
     """Run ``periods`` (:func:`control_periods`) to the end; its last command, or None."""
     tail = deque(periods, maxlen=1)
@@ -216,7 +232,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
             raise GeometryError("no plausible prediction of the goal at the start")
         d = loop.belief_goal - st.p
         height = max(-float(d[2]), 0.0)
-        xy_px = float(np.hypot(*(cam.project(st.p[None])[0] - g_now)))
+        xy_px = stop_xy_px(loop.loose_stop_xy_from, sensors, d, g_now, loop.belief_goal[2])
         cmd = _command(loop, sensors, st, frame, g_now, d, xy_px, p_s, disp)
         if cmd.solve_ms:
             loop.solve_ms.append(cmd.solve_ms)

@@ -457,6 +457,7 @@ class Navigator:
         loop.rcm_force_gain = app.sensors.rcm_force_gain if p_s0 is not None else 0.0
         loop.stiffness_mN_per_mm = sensors.sclera_stiffness_mN_per_mm
         loop.belief_goal = st.p + d[0]
+        loop.loose_stop_xy_from = pr.loose_stop_xy_from
         q = app.belief.process_noise_mm
         if q is not None and self.sigma2 is not None:
             loop.goal_filter = GoalFilter(self._variance_at, float(q))

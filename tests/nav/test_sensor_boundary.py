@@ -248,3 +248,30 @@ def test_no_stop_rule_is_met_while_the_goal_tracker_has_lost_its_lock():
     assert all(not c.done and c.status == "holding" and "lock" in c.reason for c in cmds)
     tracker.locked = True
     assert next(periods).status == "reached" and Reached.calls == 1
+
+
+def test_the_loose_stop_reads_the_belief_or_the_calibrated_camera_never_the_exact_tip():
+    """The paper's 2.3 px rule without the tip's exact projection (the world's truth): from
+    the belief at the microscope's scale, which for a goal at the tip's height is the
+    projected distance (a camera looking straight down maps a horizontal plane linearly);
+    or from the hand-eye calibration, which carries its error."""
+    from retnav.errors import ConfigError
+    from retnav.nav.loop import stop_xy_px
+
+    app = load("navigate", ["protocol=intact_mpc_300um", "robot.encoder_noise_mm=0.0"])
+    w = World(app.world_config())
+    s = Sensors(w, tip_px_error_px=2.0)
+    s.start()
+    cam = s.camera
+    p = s.encoders()[0]
+    for off in ([0.03, -0.02], [0.0, 0.05], [-0.2, 0.1]):
+        goal = p + np.array([off[0], off[1], 0.0])
+        exact = float(np.hypot(*(cam.project(goal[None])[0] - cam.project(p[None])[0])))
+        got = stop_xy_px("belief", s, goal - p, np.zeros(2), goal[2])
+        assert got == pytest.approx(exact, rel=0.01)
+        assert got == pytest.approx(np.hypot(*off) / cam.mm_per_px_at(goal[2]), rel=1e-12)
+    # the tip exactly over the goal pixel: the calibrated camera still sees its 2 px error
+    g = cam.project(p[None])[0]
+    assert stop_xy_px("camera", s, np.zeros(3), g, p[2]) == pytest.approx(2.0, abs=1e-9)
+    with pytest.raises(ConfigError, match="loose_stop_xy_from"):
+        load("navigate", ["protocol=intact_mpc_300um", "protocol.loose_stop_xy_from=tip"])
