@@ -404,3 +404,18 @@ def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_pa
     assert sum(r.startswith("refit refused") for r in reasons) == REFIT_TRIES
     assert run.loop.refit_s is None and np.isnan(res.refit_s) and run.loop.chance is first
     assert res.reached and not res.hit  # on the first fit, which was right
+
+
+def test_the_loose_stop_reads_the_protocols_xy_source(tmp_path) -> None:
+    """With a hand-eye calibration 30 px off, the camera-read loose stop (XY < 2.3 px) never
+    holds, so the tip goes on to the 0.1 mm stop; the belief-read one stops at 0.3 mm."""
+    out = {}
+    for src in ("belief", "camera"):
+        app = _app(tmp_path / src, "intact_mpc_300um", 1, f"protocol.loose_stop_xy_from={src}",
+                   "sensors.tip_px_error_px=[30.0,30.0]")
+        res, _ = Navigator(app).run_trial(0, np.array([320.0, 240.0]))
+        assert res.reached and not res.hit
+        out[src] = res
+    assert "XY error" in out["belief"].reason and 0.2 < out["belief"].final_clearance_mm < 0.35
+    assert "XY error" not in out["camera"].reason
+    assert out["camera"].final_clearance_mm < 0.15
