@@ -112,7 +112,7 @@ def run_chain(out_dir: str, train_minutes: float = 3.0, n_goals: int = 3) -> dic
                         "data.batch_size=32", "trainer.log_every_n_steps=10",
                         "checkpoint_every_n_steps=50", "eval_max_samples=400",
                         "model.lr=0.002", "model.label_sigma_bins=2.0",
-                        "trainer.precision=bf16-mixed"])
+                        "trainer.precision=auto"])
     summary = run_train(tr)
     paths["artifact"] = summary["artifact"]
     paths["evaluation"] = summary["evaluation"]["report"]

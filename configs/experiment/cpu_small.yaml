@@ -39,7 +39,7 @@ model:
   label_sigma_bins: 2.0    # Gaussian soft targets (0.04 mm): ordinal structure, faster to learn
 trainer:
   max_epochs: 1000         # the time budget ends the run
-  precision: bf16-mixed    # AMX/AVX-512 bf16 on this CPU, with channels_last
+  precision: auto          # bf16-mixed where the CPU has AMX / AVX-512 bf16, else fp32
   log_every_n_steps: 25
   limit_val_batches: 40    # 2,560 validation samples per epoch; the full evaluation follows
   num_sanity_val_steps: 0

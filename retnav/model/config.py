@@ -26,9 +26,40 @@ MASKS = ("gaussian", "binary")
 SCHEDULES = ("cosine", "onecycle", "constant", "time_cosine")
 DECODES = ("expectation", "argmax")
 PRECISIONS = (
-    "32-true", "32", "16-mixed", "16", "bf16-mixed", "bf16", "64-true", "64",
+    "auto", "32-true", "32", "16-mixed", "16", "bf16-mixed", "bf16", "64-true", "64",
     "transformer-engine", "16-true", "bf16-true",
 )
+
+
+def bf16_is_native(accelerator: str) -> bool:
+    """True when ``accelerator``'s device computes bf16 in hardware: on a CPU, AVX-512 bf16
+    or AMX (oneDNN's own check); on CUDA, Ampere or newer. Elsewhere bf16 is emulated, and
+    on an AVX2-only CPU a bf16-mixed ResNet-18 step measured 10x slower than fp32 (8.2 s
+    against 0.79 s for 64 fovea samples, 2 threads)."""
+    import torch
+
+    if accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available()):
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if accelerator not in ("auto", "cpu"):
+        return False
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def resolve_precision(precision: str, accelerator: str) -> str:
+    """``precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where the device
+    computes bf16 natively (:func:`bf16_is_native`), else ``32-true`` on a CPU and
+    ``16-mixed`` on an older GPU; any other value is returned as given."""
+    if precision != "auto":
+        return precision
+    if bf16_is_native(accelerator):
+        return "bf16-mixed"
+    import torch
+
+    gpu = accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
+    return "16-mixed" if gpu else "32-true"
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
 
 #: Per-channel mean / std of RGB in [0, 1] (ImageNet's, a neutral choice with weights=None).
@@ -222,7 +253,9 @@ class TrainerConfig:
 
     ``accelerator``/``devices``/``strategy``/``num_nodes`` select the hardware with no code
     change: ``trainer.devices=4 trainer.strategy=ddp`` trains on 4 GPUs; on CPU, ``ddp`` uses
-    the gloo backend. ``precision`` selects mixed precision (``16-mixed`` / ``bf16-mixed``).
+    the gloo backend. ``precision`` selects mixed precision (``16-mixed`` / ``bf16-mixed``);
+    ``auto`` takes bf16 mixed precision only where the hardware computes bf16
+    (:func:`resolve_precision`), since emulated bf16 is ~10x slower than fp32.
     """
 
     max_epochs: int = 30
@@ -312,7 +345,7 @@ class TrainerConfig:
             else self.devices,
             "num_nodes": self.num_nodes,
             "strategy": self.strategy,
-            "precision": self.precision,
+            "precision": resolve_precision(str(self.precision), self.accelerator),
             "accumulate_grad_batches": self.accumulate_grad_batches,
             "log_every_n_steps": self.log_every_n_steps,
             "check_val_every_n_epoch": self.check_val_every_n_epoch,

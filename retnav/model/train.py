@@ -85,6 +85,7 @@ def run_train(app: TrainApp) -> dict[str, Any]:
         kw["limit_val_batches"] = 0
     if app.max_time_min is not None:
         kw["max_time"] = timedelta(minutes=float(app.max_time_min))
+    log.info("precision %s (trainer.precision=%s)", kw["precision"], app.trainer.precision)
     trainer = L.Trainer(
         **kw,
         default_root_dir=str(out),
@@ -157,6 +158,7 @@ def _summary(app: TrainApp, trainer: Any, best: str, wall: float, out: Path,
         "epochs": int(trainer.current_epoch),
         "global_steps": int(trainer.global_step),
         "wall_s": round(wall, 1),
+        "precision": str(trainer.precision),
         "train_samples_per_s": round(trainer.global_step * app.data.batch_size / wall, 1)
         if wall > 0 else None,
         "metrics": _metrics(trainer),

@@ -131,3 +131,34 @@ def test_recipe_cache_and_network_inputs_agree(experiment: str, prep: str, tip_v
     # and the check can fail: the other kind's cache does not fit this network
     other = "PREP_INTACT" if prep == "PREP_OPEN_SKY" else "PREP_OPEN_SKY"
     assert load("prepare", _makefile_prep(other)).prepare.input_spec() != model.input_spec()
+
+
+@pytest.mark.parametrize(("native", "accelerator", "expected"),
+                         [(True, "cpu", "bf16-mixed"), (False, "cpu", "32-true"),
+                          (True, "gpu", "bf16-mixed"), (False, "gpu", "16-mixed")])
+def test_auto_precision_takes_bf16_only_where_the_hardware_has_it(monkeypatch, native,
+                                                                  accelerator, expected) -> None:
+    """Emulated bf16 is ~10x slower than fp32 on an AVX2 CPU: the recipe's ``auto`` must not
+    pick it there; explicit values pass through untouched."""
+    from retnav.model import config as mc
+
+    monkeypatch.setattr(mc, "bf16_is_native", lambda acc: native)
+    assert mc.resolve_precision("auto", accelerator) == expected
+    for explicit in ("32-true", "bf16-mixed", "16-mixed"):
+        assert mc.resolve_precision(explicit, accelerator) == explicit
+    kw = TrainerConfig(accelerator=accelerator, precision="auto").trainer_kwargs()
+    assert kw["precision"] == expected
+
+
+def test_the_recipes_precision_resolves_on_this_machine() -> None:
+    """Both recipes ask for ``auto``; on this machine it becomes bf16 exactly when oneDNN
+    says the CPU computes it."""
+    import torch
+
+    from retnav.configs import load
+
+    native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    for exp in ("cpu_small", "cpu_small_intact"):
+        tr = load("train", [f"+experiment={exp}"]).trainer
+        assert tr.precision == "auto"
+        assert tr.trainer_kwargs()["precision"] == ("bf16-mixed" if native else "32-true")
