@@ -67,6 +67,9 @@ DEFAULT_LAM_ALGEBRAIC = 32.0
 
 #: Minimum number of points: a quadric has 9 degrees of freedom, one more gives redundancy.
 MIN_POINTS = 10
+#: Points whose second (third) singular value is under this times the largest lie on a line
+#: (plane): the scatter matrix resolves a singular value only to ~sqrt(eps) of the largest.
+DEGENERATE_REL_SV = 1e-6
 
 FitMethod = str  # "default" | "geometric" | "algebraic"
 _METHODS = ("default", "geometric", "algebraic")
@@ -954,15 +957,18 @@ def _validate_inputs(points: Any, weights: Any) -> tuple[np.ndarray, np.ndarray]
     Q = P if w is None or w.min() > 0 else P[w > 0]
     Q = Q - Q.mean(axis=0)
     # Singular values of the centred points from their 3x3 scatter (cheaper than an SVD).
+    # The scatter squares them, so a zero one comes back as up to ~sqrt(eps) x the largest
+    # (6e-8 mm for coplanar points spanning 4 mm, on an AMD EPYC's LAPACK): hence the
+    # tolerance, still a million times under any retina patch's sag.
     sv = np.sqrt(np.maximum(np.linalg.eigvalsh(Q.T @ Q), 0.0))[::-1]
     if sv[0] == 0:
         raise GeometryError(f"all {N} points coincide at {P[0].tolist()}")
-    if sv[1] <= 1e-9 * sv[0]:
+    if sv[1] <= DEGENERATE_REL_SV * sv[0]:
         raise GeometryError(
             f"all points lie on a line (singular values {sv.tolist()} mm); "
             "an ellipsoid needs points spread over a surface"
         )
-    if sv[2] <= 1e-9 * sv[0]:
+    if sv[2] <= DEGENERATE_REL_SV * sv[0]:
         raise GeometryError(
             f"all points lie on a plane (singular values {sv.tolist()} mm); "
             "an ellipsoid needs curvature in the data"
