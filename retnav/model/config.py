@@ -30,6 +30,15 @@ PRECISIONS = (
     "transformer-engine", "16-true", "bf16-true",
 )
 
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
+
+
+def _on_cuda(accelerator: str) -> bool:
+    """Whether ``accelerator`` trains on a CUDA device (``auto`` takes one when present)."""
+    import torch
+
+    return accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
+
 
 def bf16_is_native(accelerator: str) -> bool:
     """True when ``accelerator``'s device computes bf16 in hardware: on a CPU, AVX-512 bf16
@@ -38,7 +47,7 @@ def bf16_is_native(accelerator: str) -> bool:
     against 0.79 s for 64 fovea samples, 2 threads)."""
     import torch
 
-    if accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available()):
+    if _on_cuda(accelerator):
         return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
     if accelerator not in ("auto", "cpu"):
         return False
@@ -56,11 +65,8 @@ def resolve_precision(precision: str, accelerator: str) -> str:
         return precision
     if bf16_is_native(accelerator):
         return "bf16-mixed"
-    import torch
+    return "16-mixed" if _on_cuda(accelerator) else "32-true"
 
-    gpu = accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
-    return "16-mixed" if gpu else "32-true"
-ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
 
 #: Per-channel mean / std of RGB in [0, 1] (ImageNet's, a neutral choice with weights=None).
 DEFAULT_MEAN = (0.485, 0.456, 0.406)
