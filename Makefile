@@ -54,8 +54,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all
 
-# The CPU recipe (README): per eye kind, record 12 eyes x 100 trajectories (light pipe pose
-# drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
+# The CPU recipe (README): record 12 open-sky eyes / 24 intact eyes x 100 trajectories (light
+# pipe pose drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
 # build the light-aligned fovea cache with cross-goal samples (open sky: and views at x1, x2
 # centred on the tip), train the fovea network for 55 min, export and evaluate.
 # `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
@@ -78,7 +78,7 @@ cpu-recipe-open-sky: $(STAMP)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small
 
 cpu-recipe-intact: $(STAMP)
-	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=12 \
+	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=24 \
 		collect.trajectories_per_eye=100 output_dir=$(REC)
 	$(VENV)/bin/retnav-collect eye=intact eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[225.0,235.0]' output_dir=$(REC)

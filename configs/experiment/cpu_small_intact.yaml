@@ -2,7 +2,7 @@
 # The CPU recipe, intact eyes (README, "CPU recipe"): the goal-centred fovea network.
 #   make cpu-recipe      # collects, prepares, trains and evaluates both eye kinds
 #   retnav-train +experiment=cpu_small_intact
-# Eyes 0-11 train (75/25 split by trajectory); eye 100 is held out entirely, recorded with
+# Eyes 0-23 train (75/25 split by trajectory); eye 100 is held out entirely, recorded with
 # its light pipe outside the training range of azimuths (Makefile). The learning rate warms
 # up and anneals over the wall-clock budget (model.schedule=time_cosine), so the run ends
 # annealed however fast this machine is today.
@@ -27,6 +27,9 @@ model:
   input_size: 64
   fovea_factors: [1, 2, 4, 8]
   fovea_align: light
+  # the shadow's scale: the calibrated pipe's distance and height (docs/perception.md); with
+  # 24 eyes it no longer costs the held-out eyes their landings, and it removes eye 102's bias
+  light_cond: true
   lr: 0.002
   schedule: time_cosine
   warmup_frac: 0.04
