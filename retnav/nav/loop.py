@@ -118,27 +118,31 @@ def eye_offset(disp: np.ndarray) -> np.ndarray:
     return np.array([disp[0], disp[1], 0.0])
 
 
-def tracker_mask(camera: Any, tip_p: np.ndarray, R: np.ndarray, height_mm: float) -> np.ndarray:
+def tracker_mask(camera: Any, project_px: Callable[[np.ndarray], np.ndarray], tip_p: np.ndarray,
+                 R: np.ndarray, height_mm: float) -> np.ndarray:
     """Mask (H, W) uint8, 0 where the needle and its shadow may be (they move; the eye does
     not), from kinematics alone.
 
     The shaft is drawn from the encoder pose (tip p (3,) mm, R (3, 3), robot frame; the axis is
-    ``R[:, 2]``). The shadow's pose depends on the light pipe's, which the loop does not
-    know: the tracker finds it in the image, as what moves unlike the eye
-    (``tracking.change_threshold``). Here a disk around the tip's nadir of radius
-    ``SHADOW_REACH_PER_MM`` x the estimated height (mm), capped at ``SHADOW_DISK_MAX_PX``,
-    covers the tip's shadow close to the retina, where it meets the tip.
+    ``R[:, 2]``), put into the image by ``project_px`` ((N, 3) mm -> (N, 2) px: the
+    robot-to-camera calibration with its error, :meth:`Sensors.project_px`; never the exact
+    projection); ``camera`` gives the frame's size and scale. The shadow's pose depends on
+    the light pipe's, which the loop does not know: the tracker finds it in the image, as
+    what moves unlike the eye (``tracking.change_threshold``). Here a disk around the tip's
+    nadir of radius ``SHADOW_REACH_PER_MM`` x the estimated height (mm), capped at
+    ``SHADOW_DISK_MAX_PX``, covers the tip's shadow close to the retina, where it meets the
+    tip.
     """
     import cv2
 
     mask = np.full((camera.height, camera.width), 255, np.uint8)
     axis = np.asarray(R, float)[:, 2]
     pts = np.stack([tip_p - axis * s for s in (0.0, 2.0, 4.0, 8.0)])
-    uv = camera.project(pts).astype(np.int32)
+    uv = np.round(project_px(pts)).astype(np.int32)
     cv2.polylines(mask, [uv.reshape(-1, 1, 2)], False, 0, thickness=26)
     h = max(float(height_mm), 0.0)
     below = np.array([tip_p[0], tip_p[1], tip_p[2] - h])
-    c = camera.project(below[None])[0]
+    c = project_px(below[None])[0]
     r_px = min(20.0 + SHADOW_REACH_PER_MM * h / float(camera.mm_per_px_at(below[2])),
                SHADOW_DISK_MAX_PX)
     cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(math.ceil(r_px)), 0, -1)
@@ -212,7 +216,7 @@ def control_periods(sensors: Sensors, loop: LoopState, frame: np.ndarray, g_now:
         p_s = loop.p_s0
         disp = np.zeros(2)
         if loop.tracker is not None:
-            loop.tracker.update(frame, tracker_mask(cam, st.p, st.R, height))
+            loop.tracker.update(frame, tracker_mask(cam, sensors.project_px, st.p, st.R, height))
             g_now = loop.tracker.goal_px
             disp = loop.tracker.displacement_mm()
             p_s = loop.p_s0 + eye_offset(disp)

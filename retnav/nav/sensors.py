@@ -159,10 +159,16 @@ class Sensors:
         w = self._world
         return np.asarray(w.eye.light_pos + w.offset + self._light_err, float).copy()
 
+    def project_px(self, points_mm: np.ndarray) -> np.ndarray:
+        """Robot-frame points (N, 3) mm -> pixels (N, 2) in the frame, as the robot-to-camera
+        calibration puts them: the calibrated camera's projection plus the calibration's
+        error (constant over a trial). The loop's only way from kinematics to pixels."""
+        return self.camera.project(np.asarray(points_mm, float).reshape(-1, 3)) + self._tip_px_err
+
     def tip_px(self) -> np.ndarray:
-        """The tip (2,) px in the frame: this period's encoder tip projected by the
-        calibrated camera, plus the calibration's error (constant over a trial)."""
-        return self.camera.project(self.encoders()[0][None])[0] + self._tip_px_err
+        """The tip (2,) px in the frame: this period's encoder tip through
+        :meth:`project_px`."""
+        return self.project_px(self.encoders()[0][None])[0]
 
     @property
     def time_s(self) -> float:

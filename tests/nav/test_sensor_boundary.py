@@ -182,13 +182,35 @@ def test_tracker_mask_covers_the_shaft_and_a_shadow_disk_that_grows_with_height(
     st = w.state
     masked = []
     for h in (0.0, 0.2, 2.0, 4.0):
-        m = tracker_mask(cam, st.p, st.R, h)
+        m = tracker_mask(cam, cam.project, st.p, st.R, h)
         tip = cam.project(st.p[None])[0].round().astype(int)
         assert m[tip[1], tip[0]] == 0
         masked.append(int((m == 0).sum()))
     assert masked[0] < masked[1] < masked[2] == masked[3]  # grows, then capped
     disk = np.pi * SHADOW_DISK_MAX_PX**2
     assert masked[3] < 2.0 * disk + masked[0]  # the cap keeps most of the view for tracking
+
+
+def test_the_tracker_mask_sits_where_the_calibration_puts_the_tool_not_where_it_is():
+    """The mask is drawn through the robot-to-camera calibration (its error included), so
+    a 40 px calibration error moves it 40 px: the loop never reads the exact projection."""
+    w = World(load("navigate", ["protocol=intact_mpc_300um",
+                                "robot.encoder_noise_mm=0.0"]).world_config())
+    exact = Sensors(w)
+    off = Sensors(w, tip_px_error_px=40.0, tip_rng=np.random.default_rng(3))
+    for s in (exact, off):
+        s.start()
+    p, R = exact.encoders()
+    err = off.tip_px() - exact.tip_px()
+    assert np.hypot(*err) == pytest.approx(40.0, abs=1e-9)
+    np.testing.assert_allclose(off.project_px(p[None]) - exact.project_px(p[None]), err[None])
+    m0 = tracker_mask(exact.camera, exact.project_px, p, R, 1.0)
+    m1 = tracker_mask(off.camera, off.project_px, p, R, 1.0)
+    assert (m0 == 0).sum() == pytest.approx((m1 == 0).sum(), rel=0.05)
+    # the masked region's centroid moves with the calibration error, to a pixel
+    c0 = np.argwhere(m0 == 0).mean(0)[::-1]
+    c1 = np.argwhere(m1 == 0).mean(0)[::-1]
+    np.testing.assert_allclose(c1 - c0, err, atol=1.0)
 
 
 def test_the_force_reading_corrects_a_wrong_rcm_registration(tmp_path):
