@@ -150,15 +150,36 @@ def test_auto_precision_takes_bf16_only_where_the_hardware_has_it(monkeypatch, n
     assert kw["precision"] == expected
 
 
+def _cpu_flags() -> set[str] | None:
+    """The x86 CPU's feature flags from /proc/cpuinfo (None where there is none to read)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return None
+
+
 def test_the_recipes_precision_resolves_on_this_machine() -> None:
-    """Both recipes ask for ``auto``; on this machine it becomes bf16 exactly when oneDNN
-    says the CPU computes it."""
+    """Both recipes ask for ``auto``. Checked against the kernel's CPU flags, not the
+    oneDNN call the code itself makes: with AMX or AVX-512 bf16 it becomes bf16, and on a
+    CPU without AVX-512 (emulated bf16, measured 10x slower on an AVX2 EPYC) it stays fp32."""
     import torch
 
     from retnav.configs import load
 
-    native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    flags = _cpu_flags()
+    if flags is None or torch.cuda.is_available():
+        pytest.skip("no x86 /proc/cpuinfo flags to check against, or a GPU takes auto")
+    if flags & {"amx_bf16", "avx512_bf16"}:
+        expected = "bf16-mixed"
+    elif not any(f.startswith("avx512") for f in flags):
+        expected = "32-true"
+    else:
+        pytest.skip("AVX-512 without bf16: oneDNN's choice is its own, not fixed by the flags")
     for exp in ("cpu_small", "cpu_small_intact"):
         tr = load("train", [f"+experiment={exp}"]).trainer
         assert tr.precision == "auto"
-        assert tr.trainer_kwargs()["precision"] == ("bf16-mixed" if native else "32-true")
+        assert tr.trainer_kwargs()["precision"] == expected
