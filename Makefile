@@ -54,7 +54,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/retnav-bench all
 
-# The CPU recipe (README): record 12 open-sky eyes / 24 intact eyes x 100 trajectories (light
+# The CPU recipe (README): record 16 open-sky eyes / 24 intact eyes x 100 trajectories (light
 # pipe pose drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
 # build the light-aligned fovea cache with cross-goal samples (open sky: and views at x1, x2
 # centred on the tip), train the fovea network for 55 min, export and evaluate.
@@ -69,7 +69,7 @@ PREP_INTACT := $(PREP)
 cpu-recipe: cpu-recipe-open-sky cpu-recipe-intact
 
 cpu-recipe-open-sky: $(STAMP)
-	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=12 \
+	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=0 collect.num_eyes=16 \
 		collect.trajectories_per_eye=100 output_dir=$(REC)
 	$(VENV)/bin/retnav-collect eye=open_sky eye.seed=100 collect.num_eyes=1 \
 		collect.trajectories_per_eye=100 'eye.light.azimuth_deg=[45.0,55.0]' output_dir=$(REC)

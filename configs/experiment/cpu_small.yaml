@@ -2,7 +2,7 @@
 # The CPU recipe, open-sky eyes (README, "CPU recipe"): the goal-centred fovea network.
 #   make cpu-recipe      # collects, prepares, trains and evaluates both eye kinds
 #   retnav-train +experiment=cpu_small
-# Eyes 0-11 train (75/25 split by trajectory); eye 100 is held out entirely, recorded with
+# Eyes 0-15 train (75/25 split by trajectory); eye 100 is held out entirely, recorded with
 # its light pipe outside the training range of azimuths (Makefile). The learning rate warms
 # up and anneals over the wall-clock budget (model.schedule=time_cosine), so the run ends
 # annealed however fast this machine is today.
