@@ -33,6 +33,7 @@ geometry:
   prior_radius_mm: 11.5
   lam: null
   refit_distance_mm: 1.2   # beyond the paper: fit again this near the goal (mm; null: once)
+  refit_then_mm: []        # beyond the paper: further looks after it, nearer still (mm, decreasing)
 belief:
   process_noise_mm: 0.01   # beyond the paper: Kalman-filtered goal (mm per period; null: per frame)
 hydra:

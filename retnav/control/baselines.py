@@ -68,12 +68,15 @@ class OpenSkyConfig(MPCConfig):
         replan_distance_mm: beyond the paper: plan again, from the tip, to the goal
             predicted when the predicted distance first falls to this (mm), and on each new
             retina constraint; ``None`` is the paper's one plan. Below switch_distance_mm.
+        replan_then_mm: further looks after it, each when the predicted distance first
+            falls to it (mm, decreasing, each under the one before; empty: one look).
     """
 
     switch_distance_mm: float = 2.0
     approach_speed_mm_s: float = 1.0
     approach_gain_per_s: float = 5.0
     replan_distance_mm: float | None = None
+    replan_then_mm: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -92,6 +95,21 @@ class OpenSkyConfig(MPCConfig):
                 f"a distance in (0, switch_distance_mm = {self.switch_distance_mm}) mm, or "
                 "None for the paper's one plan",
             )
+        then = tuple(float(x) for x in self.replan_then_mm)
+        steps = zip((r, *then[:-1]), then, strict=True)
+        if then and (r is None or not all(0.0 < b < a for a, b in steps)):
+            raise ConfigError(
+                "replan_then_mm", list(then),
+                f"distances in (0, replan_distance_mm = {r}) mm, each under the one before "
+                "(and replan_distance_mm set), or () for one look",
+            )
+        self.replan_then_mm = then
+
+    @property
+    def replan_distances_mm(self) -> tuple[float, ...]:
+        """Every look, farthest first (mm; empty: the paper's one plan)."""
+        r = self.replan_distance_mm
+        return () if r is None else (float(r), *self.replan_then_mm)
 
 
 class OpenSkyController:
@@ -112,7 +130,7 @@ class OpenSkyController:
         self._chance: ChanceConstraintLike | None = None
         self._plan = None
         self._replan = False          # a new constraint came: plan again at the next step
-        self._replanned_near = False  # the second look at replan_distance_mm is done
+        self._looks: list[float] = []  # the looks still to come, mm, farthest first
         #: plans made after the first one (the second look and the re-fits), this trial
         self.replans = 0
 
@@ -140,7 +158,8 @@ class OpenSkyController:
         self._elapsed = 0.0
         self._done = None
         self._plan = None
-        self._replan = self._replanned_near = False
+        self._replan = False
+        self._looks = list(self.config.replan_distances_mm)
         self.replans = 0
 
     def set_chance(self, chance: ChanceConstraintLike | None) -> None:
@@ -214,16 +233,32 @@ class OpenSkyController:
         self.phase = "follow"
         return None
 
+    @property
+    def wants_look(self) -> bool:
+        """True when the plan being followed has ended with a look still to come: the next
+        step looks from where the tip rests, however far it reads (a plan ending above the
+        next look's distance would otherwise end the navigation there). The loop fits the
+        retina again first, as at a look's distance."""
+        if self.phase != "follow" or not self._looks or self._done is not None:
+            return False
+        prob, _ = self._plan
+        return int(self._t_plan / prob.dt + 1e-9) >= prob.n_knots
+
     def _maybe_replan(self, x: TipState, goal: np.ndarray, distance_mm: float) -> None:
-        """The second look: plan again from x (a new constraint, or the first period at
-        ``replan_distance_mm``). A failed re-plan keeps the plan being followed, which was
-        feasible: the tip is no less safe for the look."""
-        r = self.config.replan_distance_mm
-        near = not self._replanned_near and math.isfinite(distance_mm) and distance_mm <= r
-        if not (self._replan or near):
+        """The second look: plan again from x (a new constraint, the first period at
+        ``replan_distance_mm`` or at one of ``replan_then_mm``, the looks already passed
+        going with it, or the next look at the plan's end: :attr:`wants_look`). A failed
+        re-plan keeps the plan being followed, which was feasible: the tip is no less safe
+        for the look."""
+        ended = self.wants_look
+        near = bool(self._looks) and math.isfinite(distance_mm) and distance_mm <= self._looks[0]
+        if not (self._replan or near or ended):
             return
         self._replan = False
-        self._replanned_near = True
+        if ended and not near:
+            self._looks.pop(0)
+        while near and self._looks and distance_mm <= self._looks[0]:
+            self._looks.pop(0)
         if goal.shape != (3,) or not np.isfinite(goal).all():
             return
         plan = self._solve(x, goal)
@@ -332,6 +367,7 @@ CONTROLLER_KINDS = ("mpc", "no_cc", "open_sky", "open_sky_no_cc")
 def make_controller(
     kind: str, config: MPCConfig, approach_speed_mm_s: float = 1.0,
     replan_distance_mm: float | None = None,
+    replan_then_mm: tuple[float, ...] = (),
 ) -> MPCController | OpenSkyController:
     """The controller of a protocol, from one :class:`MPCConfig`.
 
@@ -346,6 +382,7 @@ def make_controller(
         replan_distance_mm: the open-sky scheme's second look
             (:attr:`OpenSkyConfig.replan_distance_mm`; None: the paper's one plan). The MPC
             kinds re-plan every period and ignore it.
+        replan_then_mm: the scheme's further looks (:attr:`OpenSkyConfig.replan_then_mm`).
 
     Raises:
         ConfigError: an unknown ``kind``.
@@ -358,6 +395,7 @@ def make_controller(
         fields = {f.name: getattr(config, f.name) for f in dataclass_fields(MPCConfig)}
         fields.update(use_chance_constraint=kind == "open_sky",
                       approach_speed_mm_s=min(approach_speed_mm_s, config.v_max_mm_s),
-                      replan_distance_mm=replan_distance_mm)
+                      replan_distance_mm=replan_distance_mm,
+                      replan_then_mm=tuple(replan_then_mm))
         return OpenSkyController(OpenSkyConfig(**fields))
     raise ConfigError("protocol.controller", kind, "one of " + ", ".join(CONTROLLER_KINDS))

@@ -116,6 +116,10 @@ class GeometryStep:
             whole fitted retina; nearer, it is smaller. null = the paper's one fit. The
             open-sky scheme plans once at ``switch_distance_mm`` (2 mm), so only a re-fit at
             or beyond that distance shapes its plan.
+        refit_then_mm: beyond the paper: further looks after the one at
+            ``refit_distance_mm``, each when the predicted distance first falls to it (mm,
+            decreasing, each under the one before); the depth keeps improving nearer the goal
+            (docs/perception.md). Empty: one re-fit.
     """
 
     n_samples: int = 200
@@ -127,6 +131,14 @@ class GeometryStep:
     prior_radius_mm: float = 11.5
     lam: float | None = None
     refit_distance_mm: float | None = None
+    refit_then_mm: list[float] = field(default_factory=list)
+
+    @property
+    def refit_distances_mm(self) -> list[float]:
+        """Every look nearer the goal, farthest first (mm; empty: the paper's one fit)."""
+        if self.refit_distance_mm is None:
+            return []
+        return [float(self.refit_distance_mm), *(float(r) for r in self.refit_then_mm)]
 
     def validate(self, prefix: str = "geometry.") -> None:
         integer(f"{prefix}n_samples", self.n_samples, lo=10)
@@ -139,6 +151,18 @@ class GeometryStep:
         if self.refit_distance_mm is not None:
             number(f"{prefix}refit_distance_mm", self.refit_distance_mm, 0.05, 10.0,
                    unit=" mm (or null: the paper's one fit)")
+        then = list(self.refit_then_mm)
+        if then and self.refit_distance_mm is None:
+            raise ConfigError(f"{prefix}refit_then_mm", then,
+                              "[] while geometry.refit_distance_mm is null (the looks follow it)")
+        for i, r in enumerate(then):
+            number(f"{prefix}refit_then_mm[{i}]", r, 0.05, 10.0, unit=" mm")
+        looks = self.refit_distances_mm
+        for i, r in enumerate(then):
+            if not r < looks[i]:
+                raise ConfigError(f"{prefix}refit_then_mm", then,
+                                  f"distances decreasing from geometry.refit_distance_mm "
+                                  f"({self.refit_distance_mm} mm), each under the one before")
 
 
 @dataclass

@@ -71,9 +71,11 @@ class LoopState:
     # the geometry step again, nearer the goal: (frame, tip p (3,) mm, goal px (2,),
     # tracked displacement (2,) mm) -> the constraint in the current eye pose; None: off
     refit: Callable[..., Any] | None = None
-    refit_distance_mm: float = 0.0
-    refit_s: float | None = None               # wall s of the accepted re-fit
-    refit_tries: int = 0                       # re-fits made (accepted or refused)
+    # the looks still to come (mm, farthest first): geometry.refit_distance_mm, refit_then_mm
+    refit_at: list[float] = field(default_factory=list)
+    refit_s: float | None = None               # wall s of the accepted re-fits, summed
+    refits: int = 0                            # re-fits accepted
+    refit_tries: int = 0                       # re-fits made at the current look
     goal_filter: GoalFilter | None = None      # belief.process_noise_mm; None: frame by frame
     loose_stop_xy_from: str = "belief"         # protocol.loose_stop_xy_from
 
@@ -270,10 +272,15 @@ def _command(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_no
         # The goal pixel is where the eye was: what it shows now is not the goal, and a
         # stop rule met there (the tip over the wrong spot) must not end the trial.
         return _lock_lost_hold(sensors, st)
-    if (loop.refit is None or loop.refit_s is not None or loop.refit_tries >= REFIT_TRIES
-            or dist > loop.refit_distance_mm + 1e-3):
+    if loop.refit is not None and loop.refit_at and loop.refit_tries >= REFIT_TRIES:
+        loop.refit_at.pop(0)  # this look is given up; the next one may still come
+        loop.refit_tries = 0
+    # a look comes at its distance, or where the plan before it has left the tip at rest
+    ended = bool(getattr(loop.ctrl, "wants_look", False))
+    if (loop.refit is None or not loop.refit_at
+            or (dist > loop.refit_at[0] + 1e-3 and not ended)):
         return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
-    note = _refit(loop, frame, g_now, st.p, disp)
+    note = _refit(loop, frame, g_now, st.p, disp, dist)
     # the controller's period runs (its clock, its plan under the new constraint), but the
     # robot brakes: the fit took longer than a period, which a real robot must not coast
     # through (as with the supervisor's holds, the command is replaced, not skipped)
@@ -295,13 +302,14 @@ def _lock_lost_hold(sensors: Sensors, st: Any) -> Any:
 
 
 def _refit(loop: LoopState, frame: np.ndarray, g_now: np.ndarray, tip_p: np.ndarray,
-           disp: np.ndarray) -> str:
+           disp: np.ndarray, dist: float) -> str:
     """Run the geometry step again from the tip at tip_p (3,) mm (the frame (H, W, 3), the
-    goal pixel g_now (2,), the tracked displacement disp (2,) mm) and hand the new
+    goal pixel g_now (2,), the tracked displacement disp (2,) mm, the believed distance to
+    the goal dist mm: the looks it has passed are done with this one) and hand the new
     constraint to the controller and the supervisor, unless it is refused: the fit failed,
     the tip, where it safely is now, would violate it, or it is far less certain than the
     first (:data:`REFIT_MAX_VARIANCE_RATIO`; the batch came from a corrupted frame); then the
-    first fit stays and the next period tries again, :data:`REFIT_TRIES` times at most.
+    fit before stays and the next period tries again, :data:`REFIT_TRIES` times a look.
     Returns the period's reason. The fit takes 0.5-1.5 s here (docs/perception.md)."""
     t0 = time.perf_counter()
     loop.refit_tries += 1
@@ -316,7 +324,13 @@ def _refit(loop: LoopState, frame: np.ndarray, g_now: np.ndarray, tip_p: np.ndar
     wall = time.perf_counter() - t0
     if new is None or why:
         return f"refit refused ({why}); try {loop.refit_tries} of {REFIT_TRIES}"
-    loop.refit_s = wall
+    loop.refit_s = wall + (loop.refit_s or 0.0)
+    loop.refits += 1
+    loop.refit_tries = 0
+    if dist > loop.refit_at[0] + 1e-3:
+        loop.refit_at.pop(0)  # the look the plan's end called for (OpenSkyController.wants_look)
+    while loop.refit_at and dist <= loop.refit_at[0] + 1e-3:
+        loop.refit_at.pop(0)
     off = eye_offset(disp)
     # kept in the click's eye pose, as the first fit, so that the tracked eye moves it alike
     loop.chance, loop.chance_shift = new.shifted(-off), np.asarray(disp, float).copy()

@@ -58,7 +58,7 @@ TRIAL_FIELDS = (
     "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "landed", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
-    "geometry_s", "refit_s", "replans", "n_periods", "mean_solve_ms", "max_solve_ms",
+    "geometry_s", "refit_s", "refits", "replans", "n_periods", "mean_solve_ms", "max_solve_ms",
     "median_period_wall_ms", "median_loop_ms",
     "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
 )
@@ -115,7 +115,8 @@ class TrialResult:
     max_scleral_force_mN: float = math.nan
     max_drift_mm: float = 0.0
     geometry_s: float = 0.0
-    refit_s: float = math.nan         # wall s of the re-fit nearer the goal (NaN: none ran)
+    refit_s: float = math.nan         # wall s of the re-fits nearer the goal (NaN: none ran)
+    refits: int = 0                   # re-fits accepted (geometry.refit_then_mm: several)
     replans: int = 0                  # the open-sky scheme's plans after its first one
     n_periods: int = 0
     mean_solve_ms: float = math.nan
@@ -288,9 +289,10 @@ class Navigator:
         from retnav.control import make_controller
 
         app = self.app
-        replan = app.geometry.refit_distance_mm if app.protocol.open_sky_replan else None
+        looks = app.geometry.refit_distances_mm if app.protocol.open_sky_replan else []
         return make_controller(app.protocol.controller, app.controller_config(),
-                               replan_distance_mm=replan)
+                               replan_distance_mm=looks[0] if looks else None,
+                               replan_then_mm=tuple(looks[1:]))
 
     def _uses_chance(self) -> bool:
         return self.app.protocol.controller in ("mpc", "open_sky")
@@ -464,7 +466,7 @@ class Navigator:
         if self._refits(ctrl):
             loop.refit = lambda fr, p, g_px, disp: self._geometry(predictor, fr, p, g_px,
                                                                   trial, disp)
-            loop.refit_distance_mm = float(app.geometry.refit_distance_mm)
+            loop.refit_at = list(app.geometry.refit_distances_mm)
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
         need_frame = need_frame or render or (inj is not None and app.faults.kind in CAMERA_FAULTS)
@@ -509,6 +511,7 @@ class Navigator:
         res.n_periods = len(forces)
         if loop.refit_s is not None:
             res.refit_s = float(loop.refit_s)
+        res.refits = loop.refits
         res.replans = int(getattr(loop.ctrl, "replans", 0))
         status = cmd.status if cmd is not None and cmd.done else "timeout"
         res.status, res.reason = status, (cmd.reason if cmd is not None else "")

@@ -282,6 +282,56 @@ def test_open_sky_replans_under_a_new_constraint_only_when_asked() -> None:
         assert ctrl.replans == expect
 
 
+def test_open_sky_looks_again_at_each_nearer_distance() -> None:
+    """The goal reads 0.4 mm high beyond 1.5 mm and 0.15 mm high beyond 0.6 mm: one look at
+    1 mm still ends 0.15 mm over the hover point; a further look at 0.45 mm
+    (``replan_then_mm``) plans from there to the goal read right and ends on it."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+
+    def goal_fn(x):
+        r = float(np.linalg.norm(sc.goal - x.p))
+        return sc.goal + np.array([0.0, 0.0, 0.4 if r > 1.5 else 0.15 if r > 0.6 else 0.0])
+
+    for then, replans in (((), 1), ((0.45,), 2)):
+        ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0, replan_distance_mm=1.0,
+                                               replan_then_mm=then))
+        ctrl.reset(sc.x0, sc.goal, None, sc.chance)
+        x, cmds, worst_g, _ = _run(ctrl, sc, goal_fn=goal_fn, max_steps=1500)
+        assert cmds[-1].status == "reached" and worst_g < 0.0
+        miss = float(np.linalg.norm(x.p - sc.hover))
+        assert ctrl.replans == replans
+        assert (0.1 < miss < 0.2) if not then else miss < 0.02, (then, miss)
+
+
+def test_open_sky_looks_where_its_plan_ends_if_it_ends_short_of_the_next_look() -> None:
+    """The goal reads 0.6 mm high from 1.5 to 0.8 mm: the look at 1 mm plans to a point
+    0.6 mm over the hover point, where the goal reads right but 0.6 mm away, never as near
+    as the next look's 0.45 mm. Without a further look the scheme ends there; with one it
+    looks from where the plan left the tip at rest (``wants_look``) and ends on the hover
+    point."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+
+    def goal_fn(x):
+        r = float(np.linalg.norm(sc.goal - x.p))
+        return sc.goal + np.array([0.0, 0.0, 0.4 if r > 1.5 else 0.6 if r > 0.8 else 0.0])
+
+    for then in ((), (0.45,)):
+        ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0, replan_distance_mm=1.0,
+                                               replan_then_mm=then))
+        ctrl.reset(sc.x0, sc.goal, None, sc.chance)
+        x, cmds, worst_g, _ = _run(ctrl, sc, goal_fn=goal_fn, max_steps=2000)
+        assert cmds[-1].status == "reached" and worst_g < 0.0 and not ctrl.wants_look
+        miss = float(np.linalg.norm(x.p - sc.hover))
+        assert ctrl.replans == 1 + len(then)
+        assert (0.55 < miss < 0.65) if not then else miss < 0.02, (then, miss)
+
+
+@pytest.mark.parametrize("replan, then", [(1.0, (1.2,)), (1.0, (0.5, 0.5)), (None, (0.5,))])
+def test_open_sky_further_looks_must_come_nearer(replan, then) -> None:
+    with pytest.raises(ConfigError, match="replan_then_mm"):
+        OpenSkyConfig(replan_distance_mm=replan, replan_then_mm=then)
+
+
 def test_open_sky_replan_distance_must_be_nearer_than_the_switch() -> None:
     with pytest.raises(ConfigError, match="replan_distance_mm") as err:
         OpenSkyConfig(replan_distance_mm=2.5)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from retnav.configs import load
+from retnav.errors import ConfigError
 from retnav.nav.config import ALL_PROTOCOLS
 from retnav.nav.runner import Navigator, goal_grid, protocol_goals, run_protocol
 
@@ -312,6 +313,45 @@ def test_the_open_sky_second_look_undoes_a_bias_where_its_one_plan_is_made(tmp_p
     assert two.landed and not two.hit, (two.final_clearance_mm, two.xy_error_mm)
 
 
+def test_a_third_look_undoes_the_bias_that_the_second_one_still_reads(tmp_path,
+                                                                     far_biased) -> None:
+    """Depth +0.5 mm beyond 1.5 mm and -0.15 mm (too deep, the network's dip at 1-1.5 mm:
+    docs/perception.md) beyond 0.5 mm: the second look at 0.8 mm fits the retina too deep
+    and the tip goes into it; a third look at 0.45 mm (``geometry.refit_then_mm``), where
+    the depth is right, fits and plans again before the contact, and the tip lands. Every
+    look is counted."""
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    out = {}
+    for then in ("[]", "[0.45]"):
+        nav = Navigator(_app(tmp_path, "open_sky_cc", 1, "geometry.refit_distance_mm=0.8",
+                             f"geometry.refit_then_mm={then}", "protocol.open_sky_replan=true"))
+        g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
+        res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
+        near = far_biased(nav.predictor_for_trial(0), bias=-0.15, far_mm=0.5)
+        run = nav.begin(0, g, res, tr, predictor=far_biased(near, bias=0.65, far_mm=1.5))
+        nav.finish(run, last_command(run.periods))
+        out[then] = res
+    two, three = out["[]"], out["[0.45]"]
+    assert two.refits == 1 and two.replans == 1, two
+    assert two.hit and two.final_clearance_mm < -0.05, two
+    assert three.refits == 2 and three.replans == 2, three
+    assert three.landed and not three.hit, (three.final_clearance_mm, three.xy_error_mm)
+
+
+@pytest.mark.parametrize("then, why", [
+    ("[1.5]", "each under the one before"),
+    ("[0.5,0.6]", "each under the one before"),
+    ("[0.01]", "refit_then_mm[0]"),
+])
+def test_further_looks_must_come_nearer_each_time(tmp_path, then, why) -> None:
+    with pytest.raises(ConfigError, match="geometry.refit_then_mm") as err:
+        _app(tmp_path, "open_sky_cc", 1, "geometry.refit_distance_mm=1.2",
+             f"geometry.refit_then_mm={then}")
+    assert why in str(err.value)
+
+
 @pytest.mark.parametrize("extra, field", [
     (("protocol.open_sky_replan=true",), "protocol.open_sky_replan"),
     (("geometry.refit_distance_mm=null",), "geometry.refit_distance_mm"),
@@ -400,7 +440,7 @@ def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_pa
     cmds = list(run.periods)
     reasons = [c.reason for c in cmds]
     nav.finish(run, cmds[-1])
-    assert run.loop.refit_tries == REFIT_TRIES and pred.batches == 1 + REFIT_TRIES
+    assert not run.loop.refit_at and pred.batches == 1 + REFIT_TRIES  # the look given up
     assert sum(r.startswith("refit refused") for r in reasons) == REFIT_TRIES
     assert run.loop.refit_s is None and np.isnan(res.refit_s) and run.loop.chance is first
     assert res.reached and not res.hit  # on the first fit, which was right
