@@ -13,8 +13,10 @@
   Beyond the paper, ``replan_distance_mm`` gives the scheme a second look: the first period
   in which the predicted distance has fallen to it, and again whenever a re-fitted retina
   constraint arrives (:meth:`OpenSkyController.set_chance`), the plan is made anew from
-  where the tip is, to the goal predicted then. The network's depth is biased where the one
-  plan is made (2 mm) and nearly right 1 mm away (docs/perception.md).
+  where the tip is, to the goal predicted then. ``replan_then_mm`` adds further looks,
+  nearer, and a plan that ends before the next look's distance looks from where it ends.
+  The network's depth is biased where the one plan is made (2 mm) and nearly right 1 mm
+  away (docs/perception.md).
 
 Both expose the :class:`retnav.control.mpc.MPCController` interface (``reset``, ``step``) and
 return :class:`retnav.control.mpc.MPCCommand`.
@@ -95,7 +97,11 @@ class OpenSkyConfig(MPCConfig):
                 f"a distance in (0, switch_distance_mm = {self.switch_distance_mm}) mm, or "
                 "None for the paper's one plan",
             )
-        then = tuple(float(x) for x in self.replan_then_mm)
+        try:
+            then = tuple(float(x) for x in self.replan_then_mm)
+        except (TypeError, ValueError):
+            raise ConfigError("replan_then_mm", self.replan_then_mm,
+                              "a sequence of distances in mm, e.g. (0.5,)") from None
         steps = zip((r, *then[:-1]), then, strict=True)
         if then and (r is None or not all(0.0 < b < a for a, b in steps)):
             raise ConfigError(
@@ -251,13 +257,15 @@ class OpenSkyController:
         re-plan keeps the plan being followed, which was feasible: the tip is no less safe
         for the look."""
         ended = self.wants_look
-        near = bool(self._looks) and math.isfinite(distance_mm) and distance_mm <= self._looks[0]
+        # the loop's test for a look, to the same 1 um
+        near = (bool(self._looks) and math.isfinite(distance_mm)
+                and distance_mm <= self._looks[0] + 1e-3)
         if not (self._replan or near or ended):
             return
         self._replan = False
         if ended and not near:
             self._looks.pop(0)
-        while near and self._looks and distance_mm <= self._looks[0]:
+        while near and self._looks and distance_mm <= self._looks[0] + 1e-3:
             self._looks.pop(0)
         if goal.shape != (3,) or not np.isfinite(goal).all():
             return
@@ -294,8 +302,9 @@ class OpenSkyController:
         """One control period (arguments as :meth:`MPCController.step`).
 
         In the follow phase the goal prediction is ignored, as in the paper, except for the
-        second look (``replan_distance_mm``); the plan ends the navigation ("reached:
-        open-sky plan completed").
+        looks (``replan_distance_mm``, ``replan_then_mm``); the plan's end ends the
+        navigation ("reached: open-sky plan completed") unless a look is still to come
+        (:attr:`wants_look`): then the next step looks from there.
         """
         cfg = self.config
         if self.phase == "idle":

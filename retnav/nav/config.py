@@ -219,8 +219,9 @@ class ProtocolConfig:
         max_duration_s: a trial that has not stopped by then is a timeout.
         open_sky_replan: beyond the paper, for the open-sky controllers: plan a second time
             when the predicted distance first falls to ``geometry.refit_distance_mm`` (with
-            the constraint, under the retina fitted again there), instead of following the
-            one plan made at 2 mm to its end (docs/perception.md).
+            the constraint, under the retina fitted again there), and again at each of
+            ``geometry.refit_then_mm``, instead of following the one plan made at 2 mm to its
+            end (docs/perception.md).
         track_drift: track the goal and the RCM point with optical flow.
         drift_seed_per_trial: each trial draws its own stage motion (seed = drift.seed + i).
         record: write one MCAP per trial (image, tip pose, goal, plan, force, clearance).

@@ -272,15 +272,22 @@ def _command(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_no
         # The goal pixel is where the eye was: what it shows now is not the goal, and a
         # stop rule met there (the tip over the wrong spot) must not end the trial.
         return _lock_lost_hold(sensors, st)
+    # a look comes at its distance, or where the plan before it has left the tip at rest
+    ended = bool(getattr(loop.ctrl, "wants_look", False))
     if loop.refit is not None and loop.refit_at and loop.refit_tries >= REFIT_TRIES:
         loop.refit_at.pop(0)  # this look is given up; the next one may still come
         loop.refit_tries = 0
-    # a look comes at its distance, or where the plan before it has left the tip at rest
-    ended = bool(getattr(loop.ctrl, "wants_look", False))
+        if ended:  # the controller spends the same look, under the fit it has
+            return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
     if (loop.refit is None or not loop.refit_at
             or (dist > loop.refit_at[0] + 1e-3 and not ended)):
         return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
+    accepted = loop.refits
     note = _refit(loop, frame, g_now, st.p, disp, dist)
+    if ended and loop.refits == accepted:
+        # refused where the plan ended: hold, so that the controller keeps its look and the
+        # next period tries again (it would otherwise plan again under the old fit)
+        return MPCCommand(u=_brake(sensors, st), done=False, status="running", reason=note)
     # the controller's period runs (its clock, its plan under the new constraint), but the
     # robot brakes: the fit took longer than a period, which a real robot must not coast
     # through (as with the supervisor's holds, the command is replaced, not skipped)

@@ -466,7 +466,11 @@ class Navigator:
         if self._refits(ctrl):
             loop.refit = lambda fr, p, g_px, disp: self._geometry(predictor, fr, p, g_px,
                                                                   trial, disp)
-            loop.refit_at = list(app.geometry.refit_distances_mm)
+            # a one-plan open-sky row re-fits only at or beyond its switch (see _refits)
+            switch = getattr(ctrl.config, "switch_distance_mm", None)
+            replans = getattr(ctrl.config, "replan_distance_mm", None) is not None
+            loop.refit_at = [r for r in app.geometry.refit_distances_mm
+                             if switch is None or replans or r >= switch - 1e-9]
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
         need_frame = need_frame or render or (inj is not None and app.faults.kind in CAMERA_FAULTS)
@@ -642,7 +646,7 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "safe_limit_mN": limit,
         "force_above_safe_limit": any(r.max_scleral_force_mN > limit for r in done),
         "mean_geometry_s": _mean([r.geometry_s for r in done]),
-        "refits": sum(math.isfinite(r.refit_s) for r in done),
+        "refits": sum(r.refits for r in done),
         "mean_solve_ms": _mean([r.mean_solve_ms for r in done]),
         "median_period_wall_ms": float(np.median(periods)) if periods else None,
         "median_loop_ms": float(np.median(loops)) if loops else None,

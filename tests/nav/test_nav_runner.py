@@ -409,18 +409,19 @@ def test_a_refit_distance_out_of_range_is_refused(tmp_path) -> None:
 
 
 class _CorruptRefits:
-    """Honest for the goal and the first geometry step; every later batch (a re-fit's) comes
-    back scattered by 1-2 mm, as from a frame of gross outliers."""
+    """Honest for the goal and the first ``honest`` geometry batches; the next ``bad`` batches
+    (default: every later one, a re-fit's) come back scattered by 1-2 mm, as from a frame of
+    gross outliers; honest again after them."""
 
-    def __init__(self, inner) -> None:
-        self.inner, self.batches = inner, 0
+    def __init__(self, inner, honest: int = 1, bad: float = np.inf) -> None:
+        self.inner, self.batches, self.honest, self.bad = inner, 0, honest, bad
         self.rng = np.random.default_rng(0)
 
     def predict(self, image, goal_px):
         d, s = self.inner.predict(image, goal_px)
         if len(goal_px) > 1:
             self.batches += 1
-            if self.batches > 1:
+            if self.honest < self.batches <= self.honest + self.bad:
                 v = self.rng.normal(size=d.shape)
                 v /= np.linalg.norm(v, axis=1, keepdims=True)
                 d = d + v * self.rng.uniform(1.0, 2.0, (len(d), 1))
@@ -444,6 +445,34 @@ def test_a_refit_from_a_corrupted_batch_is_refused_and_the_first_fit_kept(tmp_pa
     assert sum(r.startswith("refit refused") for r in reasons) == REFIT_TRIES
     assert run.loop.refit_s is None and np.isnan(res.refit_s) and run.loop.chance is first
     assert res.reached and not res.hit  # on the first fit, which was right
+
+
+@pytest.mark.parametrize("then, bad", [("[]", 0), ("[0.45]", 0), ("[0.45]", 2)])
+def test_a_look_where_the_plan_ends_short_lands_even_after_refusals(tmp_path, far_biased,
+                                                                    then, bad) -> None:
+    """Depth +0.6 mm beyond 1.2 mm: the look at 1.5 mm plans to 0.6 mm over the hover
+    point, where the tip rests 0.6-0.7 mm from the goal, never as near as the next look's
+    0.45 mm. Without it the trial ends up there; with it the retina is fitted again where
+    the plan ended and the tip lands, also when the first ``bad`` fits there are refused
+    (the tip held, the controller's look kept for the next period's try)."""
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    nav = Navigator(_app(tmp_path, "open_sky_cc", 1, "geometry.refit_distance_mm=1.5",
+                         f"geometry.refit_then_mm={then}", "protocol.open_sky_replan=true"))
+    g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
+    res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
+    pred = _CorruptRefits(far_biased(nav.predictor_for_trial(0), bias=0.6, far_mm=1.2),
+                          honest=2, bad=bad)
+    run = nav.begin(0, g, res, tr, predictor=pred)
+    cmds = list(run.periods)
+    nav.finish(run, last_command(cmds))
+    assert sum(c.reason.startswith("refit refused") for c in cmds) == bad
+    if then == "[]":
+        assert res.refits == res.replans == 1 and res.final_clearance_mm > 0.5, res
+        return
+    assert res.refits == res.replans == 2 and pred.batches == 3 + bad, res
+    assert res.landed and not res.hit, (res.final_clearance_mm, res.xy_error_mm)
 
 
 def test_the_loose_stop_reads_the_protocols_xy_source(tmp_path) -> None:
