@@ -297,17 +297,18 @@ class Navigator:
     def _uses_chance(self) -> bool:
         return self.app.protocol.controller in ("mpc", "open_sky")
 
-    def _refits(self, ctrl: Any) -> bool:
-        """Whether the trial fits the retina again at ``geometry.refit_distance_mm``: only
-        with the constraint, and for the open-sky scheme only at or beyond its switch
-        distance, or with its second plan (``protocol.open_sky_replan``), since a re-fit
-        after its one plan would change nothing but hold the tip."""
-        r = self.app.geometry.refit_distance_mm
-        if r is None or not self._uses_chance():
-            return False
+    def _refit_looks(self, ctrl: Any) -> list[float]:
+        """The distances (mm, farthest first) at which the trial fits the retina again
+        (``geometry.refit_distance_mm``, ``refit_then_mm``); empty: none. Only with the
+        constraint, and for the open-sky scheme only at or beyond its switch distance, unless
+        it plans again there (``protocol.open_sky_replan``), since a re-fit after its one plan
+        would change nothing but hold the tip."""
+        if not self._uses_chance():
+            return []
         switch = getattr(ctrl.config, "switch_distance_mm", None)
         replans = getattr(ctrl.config, "replan_distance_mm", None) is not None
-        return switch is None or replans or r >= switch - 1e-9
+        return [r for r in self.app.geometry.refit_distances_mm
+                if switch is None or replans or r >= switch - 1e-9]
 
     # ------------------------------------------------------------------ one trial
     def _reset_stage(self, trial: int) -> None:
@@ -463,14 +464,11 @@ class Navigator:
         q = app.belief.process_noise_mm
         if q is not None and self.sigma2 is not None:
             loop.goal_filter = GoalFilter(self._variance_at, float(q))
-        if self._refits(ctrl):
+        looks = self._refit_looks(ctrl)
+        if looks:
             loop.refit = lambda fr, p, g_px, disp: self._geometry(predictor, fr, p, g_px,
                                                                   trial, disp)
-            # a one-plan open-sky row re-fits only at or beyond its switch (see _refits)
-            switch = getattr(ctrl.config, "switch_distance_mm", None)
-            replans = getattr(ctrl.config, "replan_distance_mm", None) is not None
-            loop.refit_at = [r for r in app.geometry.refit_distances_mm
-                             if switch is None or replans or r >= switch - 1e-9]
+            loop.refit_at = looks
         # The oracle does not look at the image: render only when something does.
         need_frame = self.network is not None or tracker is not None or recorder is not None
         need_frame = need_frame or render or (inj is not None and app.faults.kind in CAMERA_FAULTS)
