@@ -143,6 +143,25 @@ def interval(
     return a, b
 
 
+def decreasing(field: str, value: Any, first: float, first_field: str, lo: float = 0.0,
+               unit: str = " mm") -> list[float]:
+    """A list of finite numbers, each in (lo, the one before), the one before the first being
+    ``first`` (the value of the field named ``first_field``); returns them as floats. The
+    looks nearer the goal (``geometry.refit_then_mm``, ``replan_then_mm``) follow this rule."""
+    try:
+        vals = [float(v) for v in value]
+        ok = all(is_number(v) for v in value)
+    except (TypeError, ValueError):
+        ok = False
+    if ok:
+        ok = all(lo < b < a for a, b in zip((float(first), *vals[:-1]), vals, strict=True))
+    if not ok:
+        raise ConfigError(field, value if not isinstance(value, tuple) else list(value),
+                          f"numbers decreasing from {first_field} ({first}{unit}), each under "
+                          f"the one before and above {lo}{unit}, or [] for none")
+    return vals
+
+
 def spec(default: Any, rule: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """A dataclass field defaulting to ``default`` whose value ``rule(name, value, *args,
     **kwargs)`` checks (``rule`` one of this module's checkers), so that the range is read

@@ -37,10 +37,11 @@ from retnav.control.mpc import MPCCommand, MPCConfig, MPCController
 from retnav.control.problem import NavigationProblem, project_control
 from retnav.dynamics import TipDynamics, TipState, so3_log
 from retnav.errors import ConfigError, ControlError
-from retnav.validate import positive
+from retnav.validate import decreasing, positive
 
 __all__ = [
     "CONTROLLER_KINDS",
+    "LOOK_TOLERANCE_MM",
     "NoChanceMPC",
     "OpenSkyConfig",
     "OpenSkyController",
@@ -48,6 +49,11 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: A look (a re-fit and re-plan nearer the goal) is due once the predicted distance is within
+#: this of its distance, mm: the controller and the loop test it alike, so that neither looks
+#: a period before the other.
+LOOK_TOLERANCE_MM = 1e-3
 
 
 class NoChanceMPC(MPCController):
@@ -97,19 +103,14 @@ class OpenSkyConfig(MPCConfig):
                 f"a distance in (0, switch_distance_mm = {self.switch_distance_mm}) mm, or "
                 "None for the paper's one plan",
             )
-        try:
-            then = tuple(float(x) for x in self.replan_then_mm)
-        except (TypeError, ValueError):
-            raise ConfigError("replan_then_mm", self.replan_then_mm,
-                              "a sequence of distances in mm, e.g. (0.5,)") from None
-        steps = zip((r, *then[:-1]), then, strict=True)
-        if then and (r is None or not all(0.0 < b < a for a, b in steps)):
-            raise ConfigError(
-                "replan_then_mm", list(then),
-                f"distances in (0, replan_distance_mm = {r}) mm, each under the one before "
-                "(and replan_distance_mm set), or () for one look",
-            )
-        self.replan_then_mm = then
+        then = self.replan_then_mm
+        if isinstance(then, str) or not hasattr(then, "__iter__"):
+            raise ConfigError("replan_then_mm", then, "a sequence of distances in mm, e.g. (0.5,)")
+        if len(then) and r is None:
+            raise ConfigError("replan_then_mm", list(then),
+                              "() while replan_distance_mm is None (the looks follow it)")
+        self.replan_then_mm = tuple(decreasing("replan_then_mm", then, r, "replan_distance_mm")
+                                    if len(then) else ())
 
     @property
     def replan_distances_mm(self) -> tuple[float, ...]:
@@ -257,15 +258,14 @@ class OpenSkyController:
         re-plan keeps the plan being followed, which was feasible: the tip is no less safe
         for the look."""
         ended = self.wants_look
-        # the loop's test for a look, to the same 1 um
         near = (bool(self._looks) and math.isfinite(distance_mm)
-                and distance_mm <= self._looks[0] + 1e-3)
+                and distance_mm <= self._looks[0] + LOOK_TOLERANCE_MM)
         if not (self._replan or near or ended):
             return
         self._replan = False
         if ended and not near:
             self._looks.pop(0)
-        while near and self._looks and distance_mm <= self._looks[0] + 1e-3:
+        while near and self._looks and distance_mm <= self._looks[0] + LOOK_TOLERANCE_MM:
             self._looks.pop(0)
         if goal.shape != (3,) or not np.isfinite(goal).all():
             return

@@ -17,7 +17,7 @@ from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
 from retnav.sim.config import WorldApp
 from retnav.tracking.config import FlowConfig
-from retnav.validate import boolean, choice, integer, interval, number, vector
+from retnav.validate import boolean, choice, decreasing, integer, interval, number, vector
 
 PREDICTOR_KINDS = ("oracle", "network")
 CONTROLLERS = CONTROLLER_KINDS
@@ -157,12 +157,9 @@ class GeometryStep:
                               "[] while geometry.refit_distance_mm is null (the looks follow it)")
         for i, r in enumerate(then):
             number(f"{prefix}refit_then_mm[{i}]", r, 0.05, 10.0, unit=" mm")
-        looks = self.refit_distances_mm
-        for i, r in enumerate(then):
-            if not r < looks[i]:
-                raise ConfigError(f"{prefix}refit_then_mm", then,
-                                  f"distances decreasing from geometry.refit_distance_mm "
-                                  f"({self.refit_distance_mm} mm), each under the one before")
+        if then:
+            decreasing(f"{prefix}refit_then_mm", then, float(self.refit_distance_mm),
+                       f"{prefix}refit_distance_mm")
 
 
 @dataclass

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from retnav.control.baselines import LOOK_TOLERANCE_MM
 from retnav.control.mpc import MPCCommand, zero_velocity_command
 from retnav.errors import GeometryError, RetnavError
 from retnav.nav.sensors import Sensors
@@ -280,7 +281,7 @@ def _command(loop: LoopState, sensors: Sensors, st: Any, frame: np.ndarray, g_no
         if ended:  # the controller spends the same look, under the fit it has
             return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
     if (loop.refit is None or not loop.refit_at
-            or (dist > loop.refit_at[0] + 1e-3 and not ended)):
+            or (dist > loop.refit_at[0] + LOOK_TOLERANCE_MM and not ended)):
         return loop.ctrl.step(st, loop.belief_goal, dist, xy_px, p_s)
     accepted = loop.refits
     note = _refit(loop, frame, g_now, st.p, disp, dist)
@@ -334,9 +335,9 @@ def _refit(loop: LoopState, frame: np.ndarray, g_now: np.ndarray, tip_p: np.ndar
     loop.refit_s = wall + (loop.refit_s or 0.0)
     loop.refits += 1
     loop.refit_tries = 0
-    if dist > loop.refit_at[0] + 1e-3:
+    if dist > loop.refit_at[0] + LOOK_TOLERANCE_MM:
         loop.refit_at.pop(0)  # the look the plan's end called for (OpenSkyController.wants_look)
-    while loop.refit_at and dist <= loop.refit_at[0] + 1e-3:
+    while loop.refit_at and dist <= loop.refit_at[0] + LOOK_TOLERANCE_MM:
         loop.refit_at.pop(0)
     off = eye_offset(disp)
     # kept in the click's eye pose, as the first fit, so that the tracked eye moves it alike

@@ -326,10 +326,20 @@ def test_open_sky_looks_where_its_plan_ends_if_it_ends_short_of_the_next_look() 
         assert (0.55 < miss < 0.65) if not then else miss < 0.02, (then, miss)
 
 
-@pytest.mark.parametrize("replan, then", [(1.0, (1.2,)), (1.0, (0.5, 0.5)), (None, (0.5,))])
+@pytest.mark.parametrize("replan, then", [(1.0, (1.2,)), (1.0, (0.5, 0.5)), (None, (0.5,)),
+                                          (1.0, (0.5, -0.1)), (1.0, ("a",)), (1.0, "0.5"),
+                                          (1.0, (float("nan"),)), (1.0, 0.5)])
 def test_open_sky_further_looks_must_come_nearer(replan, then) -> None:
     with pytest.raises(ConfigError, match="replan_then_mm"):
         OpenSkyConfig(replan_distance_mm=replan, replan_then_mm=then)
+
+
+def test_open_sky_further_looks_are_kept_as_floats_in_order() -> None:
+    cfg = OpenSkyConfig(replan_distance_mm=1.2, replan_then_mm=[0.5, 0.25])
+    assert cfg.replan_then_mm == (0.5, 0.25) and cfg.replan_distances_mm == (1.2, 0.5, 0.25)
+    with pytest.raises(ConfigError, match="replan_distance_mm") as err:
+        OpenSkyConfig(replan_distance_mm=1.2, replan_then_mm=[0.5, 0.6])
+    assert "[0.5, 0.6]" in str(err.value) and "1.2" in str(err.value)
 
 
 def test_open_sky_replan_distance_must_be_nearer_than_the_switch() -> None:
