@@ -34,6 +34,7 @@ geometry:
   lam: null
   refit_distance_mm: 1.2   # beyond the paper: fit again this near the goal (mm; null: once)
   refit_then_mm: []        # beyond the paper: further looks after it, nearer still (mm, decreasing)
+  shared_error_scale: 0.0  # beyond the paper: the frame's shared depth error in the constraint (x validation robust Z; 0: off)
 belief:
   process_noise_mm: 0.01   # beyond the paper: Kalman-filtered goal (mm per period; null: per frame)
 hydra:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any, Protocol
 
 import numpy as np
@@ -159,6 +160,34 @@ class Sigma2Table:
         e[0], e[-1] = 0.0, np.inf
         # Zeros are floored; negative or non-finite values reach the constructor's check.
         return cls(e, np.where(v == 0.0, 1e-12, v))
+
+    @classmethod
+    def robust_from_error_table(cls, table: Mapping[str, Any]) -> Sigma2Table:
+        """Per-axis variances (1.4826 x median |error|)^2 by distance group, from a sidecar's
+        ``val_error_table`` (``{"groups": [{"lo_mm", "hi_mm", "median_abs_mm": (3,)}]}``,
+        written by ``retnav-evaluate``): the spread of the errors' core, which the
+        validation's few gross misses do not inflate as they do the variance. Outer edges
+        become 0 and inf, as in :meth:`from_artifact`.
+
+        Raises:
+            ConfigError: a table without those keys, or with inconsistent groups.
+        """
+        try:
+            groups = list(table["groups"])
+            e = [float(groups[0]["lo_mm"]), *(float(g["hi_mm"]) for g in groups)]
+            m = np.asarray([[float(x) for x in g["median_abs_mm"]] for g in groups])
+            if any(float(a["hi_mm"]) != float(b["lo_mm"]) for a, b in pairwise(groups)):
+                raise ValueError("the groups are not contiguous")
+            if m.shape != (len(groups), 3):
+                raise ValueError("median_abs_mm is not (x, y, z) in every group")
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ConfigError(
+                "val_error_table", str(table)[:200],
+                '{"groups": [{"lo_mm", "hi_mm", "median_abs_mm": [x, y, z]}, ...]} '
+                "(run retnav-evaluate on the artifact)") from exc
+        edges = np.asarray(e, dtype=np.float64)
+        edges[0], edges[-1] = 0.0, np.inf
+        return cls(edges, np.maximum((1.4826 * m) ** 2, 1e-12))
 
     def groups_for(self, distances_mm: np.ndarray) -> np.ndarray:
         """Group index (n,) int of each distance (n,) mm.

@@ -72,6 +72,24 @@ class GeometryEstimate:
         """The linearised chance constraint of this estimate at confidence ``alpha``."""
         return ChanceConstraint(self.center_hat, self.L_hat, self.Sigma, alpha)
 
+    def with_shared_shift(self, variance_mm2: float,
+                          direction: np.ndarray = (0.0, 0.0, 1.0)) -> GeometryEstimate:
+        """This estimate with an error shared by all its points added: a shift of the whole
+        surface along ``direction`` (3,) (robot frame; normalised), of variance
+        ``variance_mm2`` mm^2, which moves the centre alone. The bootstrap over the points
+        cannot see it: every replicate carries the same shift. A point's margin along the
+        direction then grows in quadrature with the bootstrap's (to first order)."""
+        v = float(variance_mm2)
+        if not (np.isfinite(v) and v >= 0.0):
+            raise GeometryError(f"shared shift variance must be finite and >= 0 mm^2, got {v}")
+        n = np.asarray(direction, dtype=np.float64)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0.0:
+            raise GeometryError(f"shared shift direction must be a finite nonzero (3,), got {n}")
+        n = n / np.linalg.norm(n)
+        Sigma = self.Sigma.copy()
+        Sigma[:3, :3] += v * np.outer(n, n)
+        return GeometryEstimate(self.ellipsoid, self.center_hat, self.L_hat, Sigma, self.samples)
+
 
 def _covariance(samples: np.ndarray, jitter: float) -> np.ndarray:
     if not np.all(np.isfinite(samples)):

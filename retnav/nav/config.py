@@ -120,6 +120,12 @@ class GeometryStep:
             ``refit_distance_mm``, each when the predicted distance first falls to it (mm,
             decreasing, each under the one before); the depth keeps improving nearer the goal
             (docs/perception.md). Empty: one re-fit.
+        shared_error_scale: beyond the paper: the depth error that the goal pixels of one
+            frame share (the tip's own depth, misread once for all of them), which the
+            bootstrap over the points cannot see, added to the fit's covariance as a shift of
+            the retina along the camera axis with standard deviation this times the
+            artifact's robust validation Z error at the predicted distance (1.4826 x the
+            median |error| of its distance group). 0: the paper's bootstrap alone.
     """
 
     n_samples: int = 200
@@ -132,6 +138,7 @@ class GeometryStep:
     lam: float | None = None
     refit_distance_mm: float | None = None
     refit_then_mm: list[float] = field(default_factory=list)
+    shared_error_scale: float = 0.0
 
     @property
     def refit_distances_mm(self) -> list[float]:
@@ -148,6 +155,8 @@ class GeometryStep:
         number(f"{prefix}alpha", self.alpha, 0.5, 0.99999)
         vector(f"{prefix}prior_center_eye_mm", self.prior_center_eye_mm, 3, " (mm, eye frame)")
         number(f"{prefix}prior_radius_mm", self.prior_radius_mm, 1.0, 50.0, unit=" mm")
+        number(f"{prefix}shared_error_scale", self.shared_error_scale, 0.0, 5.0,
+               unit=" (x the validation's robust Z error; 0: off)")
         if self.refit_distance_mm is not None:
             number(f"{prefix}refit_distance_mm", self.refit_distance_mm, 0.05, 10.0,
                    unit=" mm (or null: the paper's one fit)")

@@ -245,6 +245,7 @@ class Navigator:
             table = self.network.meta.get("sigma2_table")
             self.sigma2 = Sigma2Table.from_artifact(table) if table else None
         self.oracle_error = self._oracle_error()
+        self.shared_error = self._shared_error()
         self.last_loop: LoopState | None = None
 
     # ------------------------------------------------------------------ predictors
@@ -266,6 +267,34 @@ class Navigator:
                                          [g["mean_mm"] for g in groups],
                                          [g["std_mm"] for g in groups])
         return ErrorModel.linear(p.error_std_at_0_mm, p.error_std_per_mm)
+
+    def _shared_error(self) -> Any:
+        """The robust validation error by distance group (``Sigma2Table``) that
+        ``geometry.shared_error_scale`` scales, from the network's sidecar or the oracle's
+        ``predictor.error_from``; None when the scale is 0 or the predictor is the exact
+        oracle, whose frames share no error (its own noise, ``predictor.noise_*``, is drawn
+        per pixel)."""
+        from retnav.geometry import Sigma2Table
+
+        app = self.app
+        if app.geometry.shared_error_scale == 0.0:
+            return None
+        if self.network is not None:
+            meta, source = self.network.meta, app.predictor.path
+        elif app.predictor.error_from:
+            from retnav.model.export import read_sidecar
+
+            meta, source = read_sidecar(app.predictor.error_from), app.predictor.error_from
+        else:
+            logger.info("geometry.shared_error_scale=%s: the exact oracle's frames share no "
+                        "error; the constraint is the bootstrap's", app.geometry.shared_error_scale)
+            return None
+        table = meta.get("val_error_table")
+        if not table or "groups" not in table:
+            raise ConfigError("geometry.shared_error_scale", app.geometry.shared_error_scale,
+                              f"0, or an artifact whose sidecar has a val_error_table ({source} "
+                              "has none: run retnav-evaluate on it)")
+        return Sigma2Table.robust_from_error_table(table)
 
     def predictor_for_trial(self, trial: int) -> Any:
         """The trial's predictor: the network, or an oracle reading this world's truth."""
@@ -340,6 +369,11 @@ class Navigator:
             pattern=g.pattern, radius_px=g.radius_px, n_boot=g.n_boot, lam=g.lam,
             rng=np.random.default_rng(trial),
         )
+        if self.shared_error is not None:
+            # the tip's depth, misread once for every goal pixel of the frame
+            d, _ = predictor.predict(frame, np.asarray(goal_px, float)[None])
+            var = self.shared_error.variances_for(np.array([np.linalg.norm(d[0])]))[0, 2]
+            est = est.with_shared_shift(g.shared_error_scale ** 2 * float(var))
         return est.chance_constraint(g.alpha)
 
     def run_trial(self, trial: int, goal_px: np.ndarray, recorder: Any = None

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from retnav.bench.geometry import paper_case
+from retnav.errors import GeometryError
 from retnav.geometry import (
     ChanceConstraint,
     Ellipsoid,
@@ -138,3 +139,41 @@ def test_single_and_batched_refinement_agree() -> None:
     for theta in batch:
         dz = Ellipsoid.from_theta(theta).surface_z(xy) - fit.surface_z(xy)
         assert np.abs(dz).max() < 2e-4  # 0.2 um over the 3 x 3 mm neighbourhood
+
+
+def _boundary_height(cc: ChanceConstraint, xy: np.ndarray, z_surface: float) -> float:
+    """The lowest height above the fitted surface (mm) at xy where the constraint holds."""
+    lo, hi = z_surface, z_surface + 1.0
+    assert cc.value(np.array([*xy, lo])) > 0 and cc.value(np.array([*xy, hi])) < 0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cc.value(np.array([*xy, mid])) > 0 else (lo, mid)
+    return hi - z_surface
+
+
+def test_a_shared_shift_adds_its_margin_in_quadrature() -> None:
+    """A frame's shared depth error sigma moves every point alike, so the bootstrap cannot see
+    it; added as a shift of the centre along z, the margin above the fitted retina grows to
+    z_alpha sqrt(sigma_boot^2 + sigma^2): the known optimum of the linear constraint."""
+    case = paper_case(np.random.default_rng(3), sigma=SIGMA)
+    est = estimate_geometry(case.points, case.weights, n_boot=30, rng=np.random.default_rng(0),
+                            prior_center=case.prior_center, prior_radius=case.prior_radius)
+    xy = np.asarray(case.patch_center, float)
+    z_fit = float(est.ellipsoid.surface_z(xy[None])[0])  # the retina, lower sheet
+    base = est.chance_constraint(0.99)
+    m0 = _boundary_height(base, xy, z_fit)
+    assert 0.0 < m0 < 0.05  # the bootstrap's own margin: small, the points agree
+    for sigma in (0.02, 0.05, 0.1):
+        cc = est.with_shared_shift(sigma ** 2).chance_constraint(0.99)
+        m = _boundary_height(cc, xy, z_fit)
+        expected = np.sqrt(m0 ** 2 + (base.z * sigma) ** 2)
+        assert abs(m - expected) < 0.03 * expected, (sigma, m, expected)
+    # no shift, no change; the estimate itself is left as it was
+    same = est.with_shared_shift(0.0).chance_constraint(0.99)
+    assert _boundary_height(same, xy, z_fit) == pytest.approx(m0, abs=1e-9)
+    np.testing.assert_array_equal(est.chance_constraint(0.99).Sigma, base.Sigma)
+    for bad in (-1e-4, float("nan")):
+        with pytest.raises(GeometryError, match="variance"):
+            est.with_shared_shift(bad)
+    with pytest.raises(GeometryError, match="direction"):
+        est.with_shared_shift(1e-4, direction=(0.0, 0.0, 0.0))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -311,6 +312,52 @@ def test_the_open_sky_second_look_undoes_a_bias_where_its_one_plan_is_made(tmp_p
     assert one.replans == 0 and np.isnan(one.refit_s) and one.final_clearance_mm > 0.4, one
     assert two.replans >= 1 and np.isfinite(two.refit_s)
     assert two.landed and not two.hit, (two.final_clearance_mm, two.xy_error_mm)
+
+
+def test_a_shared_depth_error_modelled_in_the_constraint_keeps_the_tip_off_the_retina(
+        tmp_path, far_biased) -> None:
+    """Every goal pixel of every frame read 0.08 mm too deep: the error the frame's points
+    share, which the bootstrap over them cannot see. The open-sky plan hovers 0.05 mm over a
+    retina fitted 0.08 mm low, and the tip goes in. With that error in the constraint
+    (``geometry.shared_error_scale`` over a table of sigma = 0.05 mm) the margin becomes
+    z_0.99 x 0.05 = 0.116 mm, and the tip stops above the retina, on the goal."""
+    from retnav.geometry import Sigma2Table
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import TrialResult, TrialTrace
+
+    out = {}
+    for scale in (0.0, 1.0):
+        nav = Navigator(_app(tmp_path, "open_sky_cc", 1))
+        nav.app.geometry.shared_error_scale = scale
+        nav.shared_error = Sigma2Table.constant(np.array([1e-4, 1e-4, 0.05 ** 2])) \
+            if scale else None
+        g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
+        res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
+        pred = far_biased(nav.predictor_for_trial(0), bias=-0.08, far_mm=0.0)
+        run = nav.begin(0, g, res, tr, predictor=pred)
+        nav.finish(run, last_command(run.periods))
+        out[scale] = res
+    bare, shared = out[0.0], out[1.0]
+    assert bare.hit and bare.max_penetration_mm > 0.02, bare  # the supervisor pulls it out
+    assert shared.landed and not shared.hit, (shared.final_clearance_mm, shared.xy_error_mm)
+    # the margin it bought is the modelled error's, less the bias it covers: 0.116 - 0.08
+    assert 0.0 < shared.min_clearance_mm and shared.final_clearance_mm < 0.08, shared
+
+
+def test_a_shared_depth_error_is_read_from_the_artifact_and_none_for_the_exact_oracle(
+        tmp_path) -> None:
+    with pytest.raises(ConfigError, match="geometry.shared_error_scale") as err:
+        _app(tmp_path, "open_sky_cc", 1, "geometry.shared_error_scale=6").validate()
+    assert "[0, 5]" in str(err.value)
+    assert Navigator(_app(tmp_path, "open_sky_cc", 1,
+                          "geometry.shared_error_scale=1.0")).shared_error is None
+    # a network whose sidecar has no error table (never evaluated) is refused, by name
+    nav = Navigator(_app(tmp_path, "open_sky_cc", 1, "geometry.shared_error_scale=1.0"))
+    nav.network = SimpleNamespace(meta={})
+    nav.app.predictor.path = "runs/x/artifact"
+    with pytest.raises(ConfigError, match="geometry.shared_error_scale") as err:
+        nav._shared_error()
+    assert "val_error_table" in str(err.value) and "runs/x/artifact" in str(err.value)
 
 
 def test_a_third_look_undoes_the_bias_that_the_second_one_still_reads(tmp_path,
