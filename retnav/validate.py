@@ -146,19 +146,17 @@ def interval(
 def decreasing(field: str, value: Any, first: float, first_field: str, lo: float = 0.0,
                unit: str = " mm") -> list[float]:
     """A list of finite numbers, each in (lo, the one before), the one before the first being
-    ``first`` (the value of the field named ``first_field``); returns them as floats. The
-    looks nearer the goal (``geometry.refit_then_mm``, ``replan_then_mm``) follow this rule."""
-    try:
-        vals = [float(v) for v in value]
-        ok = all(is_number(v) for v in value)
-    except (TypeError, ValueError):
-        ok = False
-    if ok:
+    ``first`` (the value of the field named ``first_field``); returns them as floats ([] for
+    an empty list). The looks nearer the goal (``geometry.refit_then_mm``,
+    ``replan_then_mm``) follow this rule. Only a list or tuple passes (a set has no order)."""
+    ok = isinstance(value, list | tuple) and all(is_number(v) for v in value)
+    vals = [float(v) for v in value] if ok else []
+    if ok and vals:
         ok = all(lo < b < a for a, b in zip((float(first), *vals[:-1]), vals, strict=True))
     if not ok:
-        raise ConfigError(field, value if not isinstance(value, tuple) else list(value),
-                          f"numbers decreasing from {first_field} ({first}{unit}), each under "
-                          f"the one before and above {lo}{unit}, or [] for none")
+        raise ConfigError(field, list(value) if isinstance(value, tuple) else value,
+                          f"a list of numbers decreasing from {first_field} ({first}{unit}), "
+                          f"each under the one before and above {lo}{unit}, or [] for none")
     return vals
 
 

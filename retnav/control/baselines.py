@@ -104,13 +104,11 @@ class OpenSkyConfig(MPCConfig):
                 "None for the paper's one plan",
             )
         then = self.replan_then_mm
-        if isinstance(then, str) or not hasattr(then, "__iter__"):
-            raise ConfigError("replan_then_mm", then, "a sequence of distances in mm, e.g. (0.5,)")
-        if len(then) and r is None:
+        if then and r is None and isinstance(then, list | tuple):
             raise ConfigError("replan_then_mm", list(then),
                               "() while replan_distance_mm is None (the looks follow it)")
-        self.replan_then_mm = tuple(decreasing("replan_then_mm", then, r, "replan_distance_mm")
-                                    if len(then) else ())
+        self.replan_then_mm = tuple(decreasing(
+            "replan_then_mm", then, r if r is not None else math.inf, "replan_distance_mm"))
 
     @property
     def replan_distances_mm(self) -> tuple[float, ...]:

@@ -164,27 +164,32 @@ class Sigma2Table:
     @classmethod
     def robust_from_error_table(cls, table: Mapping[str, Any]) -> Sigma2Table:
         """Per-axis variances (1.4826 x median |error|)^2 by distance group, from a sidecar's
-        ``val_error_table`` (``{"groups": [{"lo_mm", "hi_mm", "median_abs_mm": (3,)}]}``,
-        written by ``retnav-evaluate``): the spread of the errors' core, which the
-        validation's few gross misses do not inflate as they do the variance. Outer edges
-        become 0 and inf, as in :meth:`from_artifact`.
+        ``val_error_table`` (``{"groups": [{"lo_mm", "hi_mm", "median_abs_mm": (3,) or
+        null}]}``, written by ``retnav-evaluate``): the spread of the errors' core, which the
+        validation's few gross misses do not inflate as they do the variance. An empty group
+        (null) takes its nearest non-empty group's; outer edges become 0 and inf, as in
+        :meth:`from_artifact`. Variances (G, 3) mm^2, robot frame.
 
         Raises:
-            ConfigError: a table without those keys, or with inconsistent groups.
+            ConfigError: a table without those keys, with groups that do not follow one
+                another, or with no group measured.
         """
         try:
             groups = list(table["groups"])
             e = [float(groups[0]["lo_mm"]), *(float(g["hi_mm"]) for g in groups)]
-            m = np.asarray([[float(x) for x in g["median_abs_mm"]] for g in groups])
             if any(float(a["hi_mm"]) != float(b["lo_mm"]) for a, b in pairwise(groups)):
-                raise ValueError("the groups are not contiguous")
-            if m.shape != (len(groups), 3):
-                raise ValueError("median_abs_mm is not (x, y, z) in every group")
+                raise ValueError("the groups do not follow one another")
+            rows = [None if g["median_abs_mm"] is None else [float(x) for x in g["median_abs_mm"]]
+                    for g in groups]
+            full = [i for i, r in enumerate(rows) if r is not None]
+            if not full or any(len(rows[i]) != 3 for i in full):
+                raise ValueError("no group measured, or a median_abs_mm that is not (x, y, z)")
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise ConfigError(
                 "val_error_table", str(table)[:200],
                 '{"groups": [{"lo_mm", "hi_mm", "median_abs_mm": [x, y, z]}, ...]} '
-                "(run retnav-evaluate on the artifact)") from exc
+                f"(run retnav-evaluate on the artifact; {exc})") from exc
+        m = np.asarray([rows[min(full, key=lambda j: abs(j - i))] for i in range(len(rows))])
         edges = np.asarray(e, dtype=np.float64)
         edges[0], edges[-1] = 0.0, np.inf
         return cls(edges, np.maximum((1.4826 * m) ** 2, 1e-12))

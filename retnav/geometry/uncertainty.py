@@ -14,7 +14,7 @@ vary between replicates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -78,7 +78,13 @@ class GeometryEstimate:
         surface along ``direction`` (3,) (robot frame; normalised), of variance
         ``variance_mm2`` mm^2, which moves the centre alone. The bootstrap over the points
         cannot see it: every replicate carries the same shift. A point's margin along the
-        direction then grows in quadrature with the bootstrap's (to first order)."""
+        direction then grows in quadrature with the bootstrap's (to first order). ``samples``
+        stay the bootstrap's, unshifted.
+
+        Raises:
+            GeometryError: a negative or non-finite variance, or a zero or non-finite
+                direction.
+        """
         v = float(variance_mm2)
         if not (np.isfinite(v) and v >= 0.0):
             raise GeometryError(f"shared shift variance must be finite and >= 0 mm^2, got {v}")
@@ -88,7 +94,7 @@ class GeometryEstimate:
         n = n / np.linalg.norm(n)
         Sigma = self.Sigma.copy()
         Sigma[:3, :3] += v * np.outer(n, n)
-        return GeometryEstimate(self.ellipsoid, self.center_hat, self.L_hat, Sigma, self.samples)
+        return replace(self, Sigma=Sigma)
 
 
 def _covariance(samples: np.ndarray, jitter: float) -> np.ndarray:

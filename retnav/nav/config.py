@@ -168,7 +168,7 @@ class GeometryStep:
             number(f"{prefix}refit_then_mm[{i}]", r, 0.05, 10.0, unit=" mm")
         if then:
             decreasing(f"{prefix}refit_then_mm", then, float(self.refit_distance_mm),
-                       f"{prefix}refit_distance_mm")
+                       f"{prefix}refit_distance_mm", lo=0.05)
 
 
 @dataclass

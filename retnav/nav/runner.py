@@ -269,32 +269,31 @@ class Navigator:
         return ErrorModel.linear(p.error_std_at_0_mm, p.error_std_per_mm)
 
     def _shared_error(self) -> Any:
-        """The robust validation error by distance group (``Sigma2Table``) that
-        ``geometry.shared_error_scale`` scales, from the network's sidecar or the oracle's
-        ``predictor.error_from``; None when the scale is 0 or the predictor is the exact
-        oracle, whose frames share no error (its own noise, ``predictor.noise_*``, is drawn
-        per pixel)."""
+        """The network's robust validation error by distance group (``Sigma2Table``, from
+        its sidecar's ``val_error_table``) that ``geometry.shared_error_scale`` scales; None
+        when the scale is 0, or for an oracle, whose noise (``predictor.noise_*`` or
+        ``predictor.error_from``) is drawn per pixel, so its frames share none."""
         from retnav.geometry import Sigma2Table
 
         app = self.app
         if app.geometry.shared_error_scale == 0.0:
             return None
-        if self.network is not None:
-            meta, source = self.network.meta, app.predictor.path
-        elif app.predictor.error_from:
-            from retnav.model.export import read_sidecar
-
-            meta, source = read_sidecar(app.predictor.error_from), app.predictor.error_from
-        else:
-            logger.info("geometry.shared_error_scale=%s: the exact oracle's frames share no "
-                        "error; the constraint is the bootstrap's", app.geometry.shared_error_scale)
+        if self.network is None:
+            logger.warning("geometry.shared_error_scale=%s does nothing with the oracle: its "
+                           "noise is drawn per pixel, and its frames share none",
+                           app.geometry.shared_error_scale)
             return None
-        table = meta.get("val_error_table")
+        table = self.network.meta.get("val_error_table")
         if not table or "groups" not in table:
             raise ConfigError("geometry.shared_error_scale", app.geometry.shared_error_scale,
-                              f"0, or an artifact whose sidecar has a val_error_table ({source} "
-                              "has none: run retnav-evaluate on it)")
-        return Sigma2Table.robust_from_error_table(table)
+                              f"0, or an artifact whose sidecar has a val_error_table "
+                              f"({app.predictor.path} has none: run retnav-evaluate on it)")
+        try:
+            return Sigma2Table.robust_from_error_table(table)
+        except ConfigError as exc:
+            raise ConfigError("geometry.shared_error_scale", app.geometry.shared_error_scale,
+                              f"0, or an artifact with a readable val_error_table "
+                              f"({app.predictor.path}: {exc})") from exc
 
     def predictor_for_trial(self, trial: int) -> Any:
         """The trial's predictor: the network, or an oracle reading this world's truth."""
@@ -354,7 +353,9 @@ class Navigator:
                   goal_px: np.ndarray, trial: int, disp: np.ndarray | None = None) -> Any:
         """The geometry step: the chance constraint (robot frame, mm) fitted from ``frame``
         (H, W, 3) with the tip at tip_p (3,) mm around goal_px (2,); ``disp`` (2,) mm, the
-        tracked eye displacement since the click, moves the prior with the eye."""
+        tracked eye displacement since the click, moves the prior with the eye. With
+        ``geometry.shared_error_scale`` the frame's shared depth error is added to the fit's
+        covariance (:meth:`GeometryEstimate.with_shared_shift`)."""
         from retnav.geometry import estimate_from_predictor
 
         g = self.app.geometry
@@ -370,9 +371,14 @@ class Navigator:
             rng=np.random.default_rng(trial),
         )
         if self.shared_error is not None:
-            # the tip's depth, misread once for every goal pixel of the frame
+            # the tip's depth, misread once for every goal pixel of the frame; the group is
+            # the goal pixel's predicted distance's (a step at each edge, e.g. 0.5 mm)
             d, _ = predictor.predict(frame, np.asarray(goal_px, float)[None])
-            var = self.shared_error.variances_for(np.array([np.linalg.norm(d[0])]))[0, 2]
+            dist = float(np.linalg.norm(d[0]))
+            if not math.isfinite(dist):
+                raise GeometryError("the prediction at the goal pixel is not finite: no "
+                                    "distance to read the shared depth error at")
+            var = self.shared_error.variances_for(np.array([dist]))[0, 2]
             est = est.with_shared_shift(g.shared_error_scale ** 2 * float(var))
         return est.chance_constraint(g.alpha)
 

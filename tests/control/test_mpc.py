@@ -328,7 +328,8 @@ def test_open_sky_looks_where_its_plan_ends_if_it_ends_short_of_the_next_look() 
 
 @pytest.mark.parametrize("replan, then", [(1.0, (1.2,)), (1.0, (0.5, 0.5)), (None, (0.5,)),
                                           (1.0, (0.5, -0.1)), (1.0, ("a",)), (1.0, "0.5"),
-                                          (1.0, (float("nan"),)), (1.0, 0.5)])
+                                          (1.0, (float("nan"),)), (1.0, 0.5), (1.0, {0.5}),
+                                          (1.0, (True,)), (1.0, (x for x in (0.5,)))])
 def test_open_sky_further_looks_must_come_nearer(replan, then) -> None:
     with pytest.raises(ConfigError, match="replan_then_mm"):
         OpenSkyConfig(replan_distance_mm=replan, replan_then_mm=then)

@@ -267,22 +267,27 @@ def test_sigma2_table_from_artifact_rejects_negative_variances() -> None:
 
 def test_the_robust_error_table_reads_the_core_of_the_errors_not_the_misses() -> None:
     """1.4826 x median |e| is sigma for Gaussian errors; 2 % gross misses of 1 mm inflate the
-    variance ~9x but barely move it. Groups and outer edges as the sidecar's table says."""
+    variance about 8x but barely move it. Groups as the sidecar's table says, outer edges
+    open, an empty group filled from its nearest measured one."""
     rng = np.random.default_rng(0)
     e = rng.normal(0.0, 0.05, (20_000, 3))
     e[:400] = 1.0  # the validation's few gross misses
     med = np.median(np.abs(e), axis=0)
-    table = {"groups": [{"lo_mm": 0.0, "hi_mm": 0.5, "median_abs_mm": med.tolist()},
-                        {"lo_mm": 0.5, "hi_mm": "inf", "median_abs_mm": (2 * med).tolist()}]}
+    table = {"groups": [{"lo_mm": 0.1, "hi_mm": 0.5, "median_abs_mm": med.tolist()},
+                        {"lo_mm": 0.5, "hi_mm": 1.0, "median_abs_mm": (2 * med).tolist()},
+                        {"lo_mm": 1.0, "hi_mm": 4.0, "median_abs_mm": None}]}
     t = Sigma2Table.robust_from_error_table(table)
-    v = t.variances_for(np.array([0.2, 0.7, 50.0]))
-    assert np.allclose(np.sqrt(v[0]), 0.05, rtol=0.05)  # sigma, within 5 %
-    assert np.var(e[:, 2]) > 8 * v[0, 2]                   # what the plain variance reads
-    np.testing.assert_allclose(v[1], 4 * v[0])
-    np.testing.assert_allclose(v[2], v[1])  # beyond the last edge: the last group
+    v = t.variances_for(np.array([0.0, 0.2, 0.7, 2.0, 50.0]))
+    assert np.allclose(np.sqrt(v[1]), 0.05, rtol=0.05)  # sigma, within 5 %
+    assert np.var(e[:, 2]) > 8 * v[1, 2]                   # what the plain variance reads
+    np.testing.assert_allclose(v[0], v[1])  # below the first edge: the first group
+    np.testing.assert_allclose(v[2], 4 * v[1])
+    np.testing.assert_allclose(v[3], v[2])  # the empty group: its nearest measured one's
+    np.testing.assert_allclose(v[4], v[2])  # beyond the last edge: the last group
     for bad in ({}, {"groups": []}, {"groups": [{"lo_mm": 0, "hi_mm": 1}]},
                 {"groups": [{"lo_mm": 0, "hi_mm": 1, "median_abs_mm": [1, 1, 1]},
                             {"lo_mm": 2, "hi_mm": 3, "median_abs_mm": [1, 1, 1]}]},
+                {"groups": [{"lo_mm": 0, "hi_mm": 1, "median_abs_mm": None}]},
                 {"groups": [{"lo_mm": 0, "hi_mm": 1, "median_abs_mm": [1, 1]}]}):
         with pytest.raises(ConfigError, match="val_error_table"):
             Sigma2Table.robust_from_error_table(bad)

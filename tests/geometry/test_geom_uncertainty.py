@@ -168,6 +168,9 @@ def test_a_shared_shift_adds_its_margin_in_quadrature() -> None:
         m = _boundary_height(cc, xy, z_fit)
         expected = np.sqrt(m0 ** 2 + (base.z * sigma) ** 2)
         assert abs(m - expected) < 0.03 * expected, (sigma, m, expected)
+    # the direction is a direction: its length does not matter
+    longer = est.with_shared_shift(0.05 ** 2, direction=(0.0, 0.0, 2.0)).chance_constraint(0.99)
+    np.testing.assert_allclose(longer.Sigma, est.with_shared_shift(0.05 ** 2).Sigma)
     # no shift, no change; the estimate itself is left as it was
     same = est.with_shared_shift(0.0).chance_constraint(0.99)
     assert _boundary_height(same, xy, z_fit) == pytest.approx(m0, abs=1e-9)

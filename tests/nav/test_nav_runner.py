@@ -319,17 +319,18 @@ def test_a_shared_depth_error_modelled_in_the_constraint_keeps_the_tip_off_the_r
     """Every goal pixel of every frame read 0.08 mm too deep: the error the frame's points
     share, which the bootstrap over them cannot see. The open-sky plan hovers 0.05 mm over a
     retina fitted 0.08 mm low, and the tip goes in. With that error in the constraint
-    (``geometry.shared_error_scale`` over a table of sigma = 0.05 mm) the margin becomes
-    z_0.99 x 0.05 = 0.116 mm, and the tip stops above the retina, on the goal."""
+    (``geometry.shared_error_scale`` 2 over a table of sigma = 0.025 mm: sigma 0.05 mm) the
+    margin becomes z_0.99 x 0.05 = 0.116 mm, and the tip stops above the retina, on the goal
+    (a scale applied once, not squared, would give 0.058 mm: not enough)."""
     from retnav.geometry import Sigma2Table
     from retnav.nav.loop import last_command
     from retnav.nav.runner import TrialResult, TrialTrace
 
     out = {}
-    for scale in (0.0, 1.0):
+    for scale in (0.0, 2.0):
         nav = Navigator(_app(tmp_path, "open_sky_cc", 1))
         nav.app.geometry.shared_error_scale = scale
-        nav.shared_error = Sigma2Table.constant(np.array([1e-4, 1e-4, 0.05 ** 2])) \
+        nav.shared_error = Sigma2Table.constant(np.array([1e-4, 1e-4, 0.025 ** 2])) \
             if scale else None
         g = protocol_goals(nav.app.protocol, nav.world.camera)[0]
         res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
@@ -337,22 +338,30 @@ def test_a_shared_depth_error_modelled_in_the_constraint_keeps_the_tip_off_the_r
         run = nav.begin(0, g, res, tr, predictor=pred)
         nav.finish(run, last_command(run.periods))
         out[scale] = res
-    bare, shared = out[0.0], out[1.0]
+    bare, shared = out[0.0], out[2.0]
     assert bare.hit and bare.max_penetration_mm > 0.02, bare  # the supervisor pulls it out
     assert shared.landed and not shared.hit, (shared.final_clearance_mm, shared.xy_error_mm)
     # the margin it bought is the modelled error's, less the bias it covers: 0.116 - 0.08
     assert 0.0 < shared.min_clearance_mm and shared.final_clearance_mm < 0.08, shared
 
 
-def test_a_shared_depth_error_is_read_from_the_artifact_and_none_for_the_exact_oracle(
+def test_a_shared_depth_error_is_read_from_the_artifact_and_none_for_the_oracle(
         tmp_path) -> None:
     with pytest.raises(ConfigError, match="geometry.shared_error_scale") as err:
         _app(tmp_path, "open_sky_cc", 1, "geometry.shared_error_scale=6").validate()
     assert "[0, 5]" in str(err.value)
-    assert Navigator(_app(tmp_path, "open_sky_cc", 1,
-                          "geometry.shared_error_scale=1.0")).shared_error is None
-    # a network whose sidecar has no error table (never evaluated) is refused, by name
+    # the oracle's noise is drawn per pixel: nothing shared, nothing added
     nav = Navigator(_app(tmp_path, "open_sky_cc", 1, "geometry.shared_error_scale=1.0"))
+    assert nav.shared_error is None
+    # a network: its sidecar's robust validation error, (1.4826 x median |e|)^2 per group
+    med = [[0.01, 0.01, 0.03], [0.02, 0.02, 0.05]]
+    nav.network = SimpleNamespace(meta={"val_error_table": {"groups": [
+        {"lo_mm": 0.0, "hi_mm": 0.5, "median_abs_mm": med[0]},
+        {"lo_mm": 0.5, "hi_mm": "inf", "median_abs_mm": med[1]}]}})
+    t = nav._shared_error()
+    np.testing.assert_allclose(t.variances_for(np.array([0.2, 3.0])),
+                               (1.4826 * np.array(med)) ** 2)
+    # one whose sidecar has no error table (never evaluated) is refused, by name
     nav.network = SimpleNamespace(meta={})
     nav.app.predictor.path = "runs/x/artifact"
     with pytest.raises(ConfigError, match="geometry.shared_error_scale") as err:
