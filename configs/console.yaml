@@ -5,6 +5,8 @@
 # Click a goal on the image; stop / retract / resume / head drift from the page (README).
 defaults:
   - console_schema
+  # before the groups: a protocol (a @package _global_ row) may set geometry.* etc.
+  - _self_
   - eye: intact
   - camera: microscope
   - robot: sher
@@ -16,7 +18,6 @@ defaults:
   - faults: none
   - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
-  - _self_
 output_dir: data/console
 noise: true
 progress: false

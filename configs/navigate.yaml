@@ -4,6 +4,8 @@
 #   retnav-navigate protocol=all predictor=network predictor.path=data/runs/train/artifact
 defaults:
   - navigate_schema
+  # before the groups: a protocol (a @package _global_ row) may set geometry.* etc.
+  - _self_
   - eye: intact
   - camera: microscope
   - robot: sher
@@ -15,7 +17,6 @@ defaults:
   - faults: none
   - override hydra/job_logging: retnav
   - override hydra/hydra_logging: none
-  - _self_
 output_dir: data/navigate/${protocol.name}
 noise: true
 progress: true

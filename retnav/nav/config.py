@@ -47,7 +47,7 @@ PAPER_TABLE_I: dict[str, dict[str, Any]] = {
 ALL_PROTOCOLS = (
     "open_sky_no_cc", "open_sky_cc", "intact_no_cc", "intact_mpc_100um", "intact_mpc_300um",
     "intact_drift_100um", "intact_drift_300um", "force_mpc", "force_drift",
-    "intact_drift_500um", "intact_drift_1mm", "intact_jumps_1500um",
+    "intact_drift_500um", "intact_drift_1mm", "intact_jumps_1500um", "open_sky_cc_looks",
 )
 
 
