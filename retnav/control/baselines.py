@@ -104,11 +104,15 @@ class OpenSkyConfig(MPCConfig):
                 "None for the paper's one plan",
             )
         then = self.replan_then_mm
-        if then and r is None and isinstance(then, list | tuple):
-            raise ConfigError("replan_then_mm", list(then),
-                              "() while replan_distance_mm is None (the looks follow it)")
-        self.replan_then_mm = tuple(decreasing(
-            "replan_then_mm", then, r if r is not None else math.inf, "replan_distance_mm"))
+        if r is None:
+            if not (isinstance(then, list | tuple) and len(then) == 0):
+                raise ConfigError("replan_then_mm", list(then) if isinstance(then, tuple)
+                                  else then, "() while replan_distance_mm is None (the looks "
+                                  "follow it)")
+            self.replan_then_mm = ()
+        else:
+            self.replan_then_mm = tuple(decreasing("replan_then_mm", then, r,
+                                                   "replan_distance_mm"))
 
     @property
     def replan_distances_mm(self) -> tuple[float, ...]:

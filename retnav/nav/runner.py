@@ -271,7 +271,7 @@ class Navigator:
     def _shared_error(self) -> Any:
         """The network's robust validation error by distance group (``Sigma2Table``, from
         its sidecar's ``val_error_table``) that ``geometry.shared_error_scale`` scales; None
-        when the scale is 0, or for an oracle, whose noise (``predictor.noise_*`` or
+        when the scale is 0, or for an oracle, whose noise (``predictor.error_std_*`` or
         ``predictor.error_from``) is drawn per pixel, so its frames share none."""
         from retnav.geometry import Sigma2Table
 
