@@ -19,13 +19,14 @@ from retnav.configs import entry_point
 from retnav.data.config import CollectApp, PrepareApp
 from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
+from retnav.nav.compare import CompareApp
 from retnav.nav.config import NavigateApp
 from retnav.pipelines import report_prepare, run_collect, train_export_evaluate
 from retnav.runinfo import write_run_files
 from retnav.sim.config import RenderApp
 
-__all__ = ["collect_main", "evaluate_main", "prepare_main", "render_frame", "render_main",
-           "run_collect", "run_prepare", "train_main"]
+__all__ = ["collect_main", "compare_main", "evaluate_main", "prepare_main", "render_frame",
+           "render_main", "run_collect", "run_prepare", "train_main"]
 log = logging.getLogger(__name__)
 
 
@@ -130,6 +131,15 @@ def evaluate_main(app: EvaluateApp) -> None:
 
     print(json.dumps(run_evaluate(app)))
 
+
+
+@entry_point("compare")
+def compare_main(app: CompareApp) -> None:
+    """``retnav-compare 'runs=[A,B]' ['labels=[a,b]'] [output_dir=O]``: navigation runs side
+    by side (:mod:`retnav.nav.compare`)."""
+    from retnav.nav.compare import json_safe, run_compare
+
+    print(json.dumps(json_safe(run_compare(app))))
 
 
 @entry_point("navigate")

@@ -1,0 +1,283 @@
+"""Navigation runs side by side: ``retnav-compare``.
+
+A researcher comparing networks, protocols or options (``geometry.shared_error_scale``, the
+looks) has several ``retnav-navigate`` output folders. Their ``report.md`` files give one
+table each; what decides between them is where every trial stopped and how low it went on
+the way, which a mean hides. This module reads the folders' ``summary.json`` and
+``trials.csv`` (the world's truth, written by the runner) and writes, into ``output_dir``:
+
+- ``compare.png``: one column per run; each trial's height above the retina at the stop (a
+  dot) and a line down to its lowest point, over the run's ``landed`` band (0, stop height +
+  tolerance], with the landed and hit counts under each column;
+- ``compare.csv`` and ``compare.md``: one row per run (reached, landed, hits, safe stops, mean
+  X / Y error, final clearance mean and min, the lowest point, mean time, and which
+  predictor, eye seed and protocol produced it; the CSV adds the run's command-line
+  overrides, from its ``run.json``).
+
+    retnav-compare 'runs=[data/navigate/a,data/navigate/b]' 'labels=[paper,looks]'
+
+A run is a folder holding ``summary.json`` and ``trials.csv`` (a one-protocol run), or a
+folder whose protocol subfolders each hold them (``protocol=all``): each subfolder is then a
+column, labelled ``<label>/<protocol>``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from retnav.atomic import atomic_target, atomic_write_text
+from retnav.errors import ConfigError, DataError
+
+#: trials.csv columns the comparison reads.
+TRIAL_COLUMNS = ("trial", "status", "reached", "landed", "hit", "x_error_mm", "y_error_mm",
+                 "final_clearance_mm", "min_clearance_mm", "time_s")
+
+#: compare.csv's columns, in order.
+TABLE_COLUMNS = ("label", "protocol", "predictor", "predictor_path", "eye_kind", "eye_seed",
+                 "trials", "reached", "landed", "hits", "safe_stops", "mean_x_error_mm",
+                 "mean_y_error_mm", "final_clearance_mean_mm", "final_clearance_min_mm",
+                 "lowest_mm", "mean_time_s", "stop_height_mm", "path", "overrides")
+
+
+@dataclass
+class CompareApp:
+    """Top-level config of ``retnav-compare`` (``configs/compare.yaml``).
+
+    Attributes:
+        runs: ``retnav-navigate`` output folders (see the module's docstring), at least one.
+        labels: one label per entry of ``runs``; null = each folder's name.
+        output_dir: where compare.png, compare.csv and compare.md go.
+        ceiling_mm: stops higher than this (mm above the retina) are drawn at it, marked.
+        title: the figure's title; null = a line naming the predictors and eye seeds.
+    """
+
+    runs: list[str] = field(default_factory=list)
+    labels: list[str] | None = None
+    output_dir: str = "data/compare"
+    ceiling_mm: float = 0.6
+    title: str | None = None
+
+    def validate(self) -> CompareApp:
+        """Check every field; raises :class:`ConfigError`."""
+        if not isinstance(self.runs, list) or not self.runs:
+            raise ConfigError("runs", self.runs,
+                              "a list of retnav-navigate output folders, e.g. "
+                              "'runs=[data/navigate/a,data/navigate/b]'")
+        if self.labels is not None and len(self.labels) != len(self.runs):
+            raise ConfigError("labels", self.labels,
+                              f"one label per run ({len(self.runs)}), or null for the "
+                              "folders' names")
+        if not (isinstance(self.ceiling_mm, (int, float)) and math.isfinite(self.ceiling_mm)
+                and self.ceiling_mm > 0):
+            raise ConfigError("ceiling_mm", self.ceiling_mm, "a height > 0 mm, e.g. 0.6")
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder for the comparison")
+        return self
+
+
+def _is_run(p: Path) -> bool:
+    return (p / "summary.json").is_file() and (p / "trials.csv").is_file()
+
+
+def find_runs(paths: list[str], labels: list[str] | None = None) -> list[tuple[str, Path]]:
+    """``(label, folder)`` per protocol run under ``paths`` (see the module's docstring).
+
+    Raises:
+        ConfigError: naming ``runs``, when a path holds neither a run nor protocol folders.
+    """
+    out: list[tuple[str, Path]] = []
+    for i, s in enumerate(paths):
+        p = Path(s)
+        label = labels[i] if labels is not None else (p.name or str(p))
+        if _is_run(p):
+            out.append((str(label), p))
+            continue
+        subs = sorted(q for q in p.iterdir() if _is_run(q)) if p.is_dir() else []
+        if not subs:
+            raise ConfigError(f"runs[{i}]", s,
+                              "a retnav-navigate output folder holding summary.json and "
+                              "trials.csv, or one whose protocol folders hold them")
+        out.extend((f"{label}/{q.name}", q) for q in subs)
+    return out
+
+
+def load_run(path: Path) -> tuple[dict[str, Any], Any]:
+    """A run's ``summary.json`` (dict) and ``trials.csv`` (a pandas DataFrame).
+
+    Raises:
+        DataError: naming the file, when it cannot be read or lacks a column of
+            :data:`TRIAL_COLUMNS`.
+    """
+    import pandas as pd
+
+    f = path / "summary.json"
+    try:
+        summary = json.loads(f.read_text())
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{f}: not a readable summary ({exc}); run retnav-navigate again "
+                        "into that folder") from exc
+    f = path / "trials.csv"
+    try:
+        trials = pd.read_csv(f)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{f}: not a readable trials table ({exc})") from exc
+    missing = [c for c in TRIAL_COLUMNS if c not in trials.columns]
+    if missing:
+        raise DataError(f"{f}: lacks the columns {missing}; it was written by an older "
+                        "retnav-navigate, so run that protocol again")
+    return summary, trials
+
+
+def run_row(label: str, path: Path, summary: dict[str, Any], trials: Any) -> dict[str, Any]:
+    """One row of ``compare.csv`` (see :data:`TABLE_COLUMNS`), counted from ``trials``
+    (heights in mm above the retina, errors in mm, robot frame)."""
+    def mean(col: str) -> float:
+        v = trials[col].astype(float)
+        return float(v.mean()) if v.notna().any() else math.nan
+
+    def low(col: str) -> float:
+        v = trials[col].astype(float)
+        return float(v.min()) if v.notna().any() else math.nan
+
+    return {
+        "label": label,
+        "protocol": summary.get("protocol", ""),
+        "predictor": summary.get("predictor", ""),
+        "predictor_path": summary.get("predictor_path") or "",
+        "eye_kind": summary.get("eye_kind", ""),
+        "eye_seed": summary.get("eye_seed", ""),
+        "trials": int(len(trials)),
+        "reached": int(trials["reached"].astype(bool).sum()),
+        "landed": int(trials["landed"].astype(bool).sum()),
+        "hits": int(trials["hit"].astype(bool).sum()),
+        "safe_stops": int((trials["status"] == "safe_stop").sum()),
+        "mean_x_error_mm": mean("x_error_mm"),
+        "mean_y_error_mm": mean("y_error_mm"),
+        "final_clearance_mean_mm": mean("final_clearance_mm"),
+        "final_clearance_min_mm": low("final_clearance_mm"),
+        "lowest_mm": low("min_clearance_mm"),
+        "mean_time_s": mean("time_s"),
+        "stop_height_mm": float(summary.get("stop_height_mm", 0.0)),
+        "path": str(path),
+        "overrides": _overrides(path),
+    }
+
+
+def _overrides(path: Path) -> str:
+    """The command-line overrides the run was made with (its ``run.json``, or the parent's
+    for a protocol folder), without ``output_dir`` and ``progress``; '' when unknown."""
+    for f in (path / "run.json", path.parent / "run.json"):
+        try:
+            cmd = json.loads(f.read_text()).get("command") or []
+        except (OSError, ValueError):
+            continue
+        return " ".join(a for a in cmd[1:] if not a.startswith(("output_dir=", "progress=")))
+    return ""
+
+
+def _markdown(rows: list[dict[str, Any]]) -> str:
+    head = ("| run | predictor, eye | reached | landed | hits | safe stops | X / Y (mm) | "
+            "final clearance mean / min (mm) | lowest (mm) | time (s) |")
+    lines = ["# Navigation runs compared (retnav-compare)", "",
+             "Counted from each run's trials.csv (the world's truth); `landed`: within "
+             "0.05 mm of the goal in XY, above the retina and no higher than the stop "
+             "height + 0.05 mm.", "", head, "|" + "---|" * 10]
+    for r in rows:
+        pred = r["predictor"] + (f" ({r['predictor_path']})" if r["predictor_path"] else "")
+        lines.append(
+            f"| {r['label']} ({r['protocol']}) | {pred}, {r['eye_kind']} {r['eye_seed']} | "
+            f"{r['reached']}/{r['trials']} | {r['landed']} | {r['hits']} | {r['safe_stops']} | "
+            f"{r['mean_x_error_mm']:.3f} / {r['mean_y_error_mm']:.3f} | "
+            f"{r['final_clearance_mean_mm']:.3f} / {r['final_clearance_min_mm']:.3f} | "
+            f"{r['lowest_mm']:.3f} | {r['mean_time_s']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[Any],
+                   ceiling_mm: float, title: str | None = None) -> None:
+    """Write ``compare.png`` into ``out``: per run, each trial's stop height (dot, mm above
+    the retina) and a line down to its lowest point, over the run's landed band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(rows)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.5 * n + 2.0), 5.2))
+    floor = min([0.0] + [r["lowest_mm"] for r in rows if math.isfinite(r["lowest_mm"])])
+    lo = min(-0.1, floor - 0.05)
+    ax.axhline(0.0, color="k", lw=1)
+    ax.text(-0.58, 0.005, "retina", va="bottom", fontsize=7)
+    for i, (r, t) in enumerate(zip(rows, trials, strict=True)):
+        top = r["stop_height_mm"] + 0.05
+        ax.fill_between([i - 0.4, i + 0.4], 0.0, top, color="tab:green", alpha=0.14, lw=0)
+        k = len(t)
+        x = i + ((t["trial"].to_numpy() - (k - 1) / 2.0) / max(k, 1)) * 0.7
+        stop = t["final_clearance_mm"].astype(float).to_numpy()
+        lowest = t["min_clearance_mm"].astype(float).to_numpy()
+        shown = stop.clip(max=ceiling_mm)
+        landed = t["landed"].astype(bool).to_numpy()
+        hit = t["hit"].astype(bool).to_numpy()
+        above = stop > ceiling_mm
+        ax.vlines(x, lowest.clip(max=ceiling_mm), shown, color="0.45", lw=0.8, zorder=2)
+        ax.scatter(x[landed], shown[landed], s=18, color="tab:green", zorder=3)
+        rest = ~landed & ~above
+        ax.scatter(x[rest], shown[rest], s=18, color="tab:blue", zorder=3)
+        ax.scatter(x[above], shown[above], s=26, color="tab:blue", marker="^", zorder=3)
+        # a hit is where the tip went into the retina, at its lowest point, not at the stop
+        ax.scatter(x[hit], lowest[hit], s=24, color="tab:red", marker="x", zorder=4)
+        ax.text(i, lo + 0.01, f"{r['landed']} landed\n{r['hits']} hits", ha="center",
+                va="bottom", fontsize=8)
+    ax.set_xticks(range(n), [r["label"].replace("/", "/\n") for r in rows], fontsize=8)
+    ax.set_xlim(-0.6, n - 0.4)
+    ax.set_ylim(lo - 0.1, ceiling_mm + 0.05)
+    ax.set_ylabel("height above the retina (mm)\ndot: at the stop; line: down to the lowest")
+    if title is None:
+        seen = dict.fromkeys(f"{r['predictor']}, {r['eye_kind']} eye {r['eye_seed']}"
+                             for r in rows)
+        title = "; ".join(seen)
+    ax.set_title(f"{title}\ngreen: landed (band: 0 to stop height + 0.05 mm); blue: not "
+                 f"landed (too high, or off in XY); red x: a hit, at its lowest point; "
+                 f"^: stopped above {ceiling_mm:g} mm", fontsize=9)
+    fig.tight_layout()
+    with atomic_target(out / "compare.png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def run_compare(app: CompareApp) -> dict[str, Any]:
+    """Compare the runs of ``app`` (validated here) and write compare.png, compare.csv and
+    compare.md into ``app.output_dir``; returns the JSON summary (``output_dir``, ``files``
+    and one :func:`run_row` per run)."""
+    import pandas as pd
+
+    app.validate()
+    found = find_runs(app.runs, app.labels)
+    rows, trials = [], []
+    for label, path in found:
+        summary, t = load_run(path)
+        rows.append(run_row(label, path, summary, t))
+        trials.append(t)
+    out = Path(app.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
+    atomic_write_text(out / "compare.csv", table.to_csv(index=False))
+    atomic_write_text(out / "compare.md", _markdown(rows))
+    compare_figure(out, rows, trials, app.ceiling_mm, app.title)
+    return {"output_dir": str(out.resolve()),
+            "files": ["compare.png", "compare.csv", "compare.md"], "runs": rows}
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float as None, so that the printed summary is JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
