@@ -138,6 +138,7 @@ class OpenSkyController:
         self._p_s: np.ndarray | None = None
         self._chance: ChanceConstraintLike | None = None
         self._plan = None
+        self._failures = 0
         self._replan = False          # a new constraint came: plan again at the next step
         self._looks: list[float] = []  # the looks still to come, mm, farthest first
         #: plans made after the first one (the second look and the re-fits), this trial
@@ -170,6 +171,7 @@ class OpenSkyController:
         self._replan = False
         self._looks = list(self.config.replan_distances_mm)
         self.replans = 0
+        self._failures = 0
 
     def set_chance(self, chance: ChanceConstraintLike | None) -> None:
         """Replace the retina constraint (a re-fit nearer the goal). It shapes the plan, so
@@ -234,9 +236,20 @@ class OpenSkyController:
         return prob, self._mpc.solver.feedback_gains(prob, res)
 
     def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
+        """The one plan, from the switch point; None when made. A failed plan holds the tip
+        (it is at rest there) and plans again next period with that frame's goal, as the MPC
+        does, up to ``max_plan_failures`` in a row; then a safe stop."""
         plan = self._solve(x, goal)
         if isinstance(plan, str):
-            return self._finish(x, "safe_stop", f"safe_stop: open-sky plan failed ({plan})")
+            self._failures += 1
+            if self._failures >= self.config.max_plan_failures:
+                return self._finish(x, "safe_stop", f"safe_stop: open-sky plan failed ({plan})")
+            log.info("open-sky plan failed (%s; %d of %d); holding, to plan again", plan,
+                     self._failures, self.config.max_plan_failures)
+            self._elapsed += self.config.control_period_s
+            return MPCCommand(u=self.config.stop_command(x), done=False,
+                              reason=f"hold: open-sky plan failed ({plan})", status="holding")
+        self._failures = 0
         self._plan = plan
         self._t_plan = 0.0
         self.phase = "follow"

@@ -476,3 +476,44 @@ def test_recentring_translation_follows_a_horizontal_jump_of_the_eye_exactly() -
     np.testing.assert_allclose(t, j, atol=1e-12)
     np.testing.assert_allclose(rcm_offset((p + t)[None], a[None], port + j), 0.0, atol=1e-12)
     np.testing.assert_allclose(recentring_translation(p, a, port), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("fails", "max_failures"), [(2, 20), (1, 1), (3, 3)])
+def test_open_sky_holds_and_plans_again_after_a_failed_plan(fails: int, max_failures: int,
+                                                              monkeypatch) -> None:
+    """A failed first plan holds the tip at rest and plans again next period, up to
+    max_plan_failures in a row (as the MPC does); then, and only then, a safe stop."""
+    sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
+    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0,
+                                           max_plan_failures=max_failures))
+    ctrl.reset(sc.x0, sc.goal, None, sc.chance)
+    solve, n = ctrl._solve, {"calls": 0}
+
+    def failing(x, goal):
+        n["calls"] += 1
+        return "line_search_failed, rcm 0.4 mm, ineq 0" if n["calls"] <= fails else \
+            solve(x, goal)
+
+    monkeypatch.setattr(ctrl, "_solve", failing)
+    step, states = ctrl.step, []
+
+    def recording(x, *args):
+        states.append(x)
+        return step(x, *args)
+
+    monkeypatch.setattr(ctrl, "step", recording)
+    x, cmds, worst_g, _ = _run(ctrl, sc, max_steps=900)
+    held = [c for c in cmds if c.status == "holding"]
+    braking = [ctrl.config.stop_command(s) for s, c in zip(states, cmds, strict=True)
+               if c.status == "holding"]
+    if fails >= max_failures:  # the last failure stops: no hold beyond the allowed ones
+        assert len(held) == max_failures - 1 and cmds[-1].safe_stop
+        assert "open-sky plan failed (line_search_failed" in cmds[-1].reason
+        return
+    assert len(held) == fails and n["calls"] == fails + 1
+    for c, u in zip(held, braking, strict=True):  # the hold brakes toward rest
+        assert not c.done and "hold: open-sky plan failed" in c.reason
+        np.testing.assert_allclose(c.u, u, atol=1e-9)
+    assert cmds[-1].status == "reached"
+    assert np.linalg.norm(x.p - (sc.goal + np.array([0, 0, 0.05]))) < 0.02
+    assert worst_g < 0.0
