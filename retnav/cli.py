@@ -19,8 +19,7 @@ from retnav.configs import entry_point
 from retnav.data.config import CollectApp, PrepareApp
 from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
-from retnav.nav.compare import CompareApp
-from retnav.nav.config import NavigateApp
+from retnav.nav.config import CompareApp, NavigateApp
 from retnav.pipelines import report_prepare, run_collect, train_export_evaluate
 from retnav.runinfo import write_run_files
 from retnav.sim.config import RenderApp

@@ -29,7 +29,6 @@ from retnav.eval.config import EvaluateApp
 from retnav.model.config import TrainApp
 from retnav.model.config import register_configs as register_model
 from retnav.nav import config as nav_config
-from retnav.nav.compare import CompareApp
 from retnav.sim.config import (
     CameraConfig,
     DriftConfig,
@@ -67,7 +66,6 @@ def register() -> ConfigStore:
     cs.store(group="data", name="data_schema", node=DataConfig)
     cs.store(name="train_schema", node=TrainApp)
     cs.store(name="evaluate_schema", node=EvaluateApp)
-    cs.store(name="compare_schema", node=CompareApp)
     nav_config.register_configs(cs)
     return cs
 

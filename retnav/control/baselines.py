@@ -236,19 +236,24 @@ class OpenSkyController:
         return prob, self._mpc.solver.feedback_gains(prob, res)
 
     def _plan_once(self, x: TipState, goal: np.ndarray) -> MPCCommand | None:
-        """The one plan, from the switch point; None when made. A failed plan holds the tip
-        (it is at rest there) and plans again next period with that frame's goal, as the MPC
-        does, up to ``max_plan_failures`` in a row; then a safe stop."""
+        """The one plan, from the switch point; None when made. A failed plan brakes the tip
+        toward rest (it arrives there slowing, at about the approach speed) and plans again
+        next period with that frame's goal; after ``max_plan_failures`` failed first plans
+        in all, a safe stop. Unlike the MPC's hold it does not follow the eye
+        (``follow_eye_on_failure``): the open-sky rows have no head drift."""
+        t0 = time.perf_counter()
         plan = self._solve(x, goal)
         if isinstance(plan, str):
             self._failures += 1
             if self._failures >= self.config.max_plan_failures:
                 return self._finish(x, "safe_stop", f"safe_stop: open-sky plan failed ({plan})")
-            log.info("open-sky plan failed (%s; %d of %d); holding, to plan again", plan,
-                     self._failures, self.config.max_plan_failures)
+            log.warning("open-sky plan failed after %.2f s (%d of %d): %s; braking, to plan "
+                        "again", self._elapsed, self._failures, self.config.max_plan_failures,
+                        plan)
             self._elapsed += self.config.control_period_s
             return MPCCommand(u=self.config.stop_command(x), done=False,
-                              reason=f"hold: open-sky plan failed ({plan})", status="holding")
+                              reason=f"hold: open-sky plan failed ({plan})", status="holding",
+                              solve_ms=(time.perf_counter() - t0) * 1e3)
         self._failures = 0
         self._plan = plan
         self._t_plan = 0.0

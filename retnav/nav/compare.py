@@ -9,10 +9,11 @@ the way, which a mean hides. This module reads the folders' ``summary.json`` and
 - ``compare.png``: one column per run; each trial's height above the retina at the stop (a
   dot) and a line down to its lowest point, over the run's ``landed`` band (0, stop height +
   tolerance], with the landed and hit counts under each column;
-- ``compare.csv`` and ``compare.md``: one row per run (reached, landed, hits, safe stops, mean
-  X / Y error, final clearance mean and min, the lowest point, mean time, and which
-  predictor, eye seed and protocol produced it; the CSV adds the run's command-line
-  overrides, from its ``run.json``).
+- ``compare.csv`` and ``compare.md``: one row per run (reached, landed, hits, safe stops,
+  time-outs, failed trials, mean X / Y error, final clearance mean and min, the lowest point,
+  mean time, and which predictor, eye seed and protocol produced it), counted as the runner's
+  ``summary.json`` counts; the CSV adds the run's command-line overrides (its ``run.json``);
+- ``config.yaml`` and ``run.json`` of the comparison itself.
 
     retnav-compare 'runs=[data/navigate/a,data/navigate/b]' 'labels=[paper,looks]'
 
@@ -24,13 +25,21 @@ column, labelled ``<label>/<protocol>``.
 from __future__ import annotations
 
 import json
+import logging
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from retnav.atomic import atomic_target, atomic_write_text
 from retnav.errors import ConfigError, DataError
+from retnav.nav.config import CompareApp
+from retnav.nav.runner import LANDED_TOLERANCE_MM
+from retnav.runinfo import write_run_files
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+log = logging.getLogger(__name__)
 
 #: trials.csv columns the comparison reads.
 TRIAL_COLUMNS = ("trial", "status", "reached", "landed", "hit", "x_error_mm", "y_error_mm",
@@ -38,45 +47,10 @@ TRIAL_COLUMNS = ("trial", "status", "reached", "landed", "hit", "x_error_mm", "y
 
 #: compare.csv's columns, in order.
 TABLE_COLUMNS = ("label", "protocol", "predictor", "predictor_path", "eye_kind", "eye_seed",
-                 "trials", "reached", "landed", "hits", "safe_stops", "mean_x_error_mm",
-                 "mean_y_error_mm", "final_clearance_mean_mm", "final_clearance_min_mm",
-                 "lowest_mm", "mean_time_s", "stop_height_mm", "path", "overrides")
-
-
-@dataclass
-class CompareApp:
-    """Top-level config of ``retnav-compare`` (``configs/compare.yaml``).
-
-    Attributes:
-        runs: ``retnav-navigate`` output folders (see the module's docstring), at least one.
-        labels: one label per entry of ``runs``; null = each folder's name.
-        output_dir: where compare.png, compare.csv and compare.md go.
-        ceiling_mm: stops higher than this (mm above the retina) are drawn at it, marked.
-        title: the figure's title; null = a line naming the predictors and eye seeds.
-    """
-
-    runs: list[str] = field(default_factory=list)
-    labels: list[str] | None = None
-    output_dir: str = "data/compare"
-    ceiling_mm: float = 0.6
-    title: str | None = None
-
-    def validate(self) -> CompareApp:
-        """Check every field; raises :class:`ConfigError`."""
-        if not isinstance(self.runs, list) or not self.runs:
-            raise ConfigError("runs", self.runs,
-                              "a list of retnav-navigate output folders, e.g. "
-                              "'runs=[data/navigate/a,data/navigate/b]'")
-        if self.labels is not None and len(self.labels) != len(self.runs):
-            raise ConfigError("labels", self.labels,
-                              f"one label per run ({len(self.runs)}), or null for the "
-                              "folders' names")
-        if not (isinstance(self.ceiling_mm, (int, float)) and math.isfinite(self.ceiling_mm)
-                and self.ceiling_mm > 0):
-            raise ConfigError("ceiling_mm", self.ceiling_mm, "a height > 0 mm, e.g. 0.6")
-        if not self.output_dir:
-            raise ConfigError("output_dir", self.output_dir, "a folder for the comparison")
-        return self
+                 "trials", "reached", "landed", "hits", "safe_stops", "timeouts", "failed",
+                 "mean_x_error_mm", "mean_y_error_mm", "final_clearance_mean_mm",
+                 "final_clearance_min_mm", "lowest_mm", "mean_time_s", "stop_height_mm",
+                 "landed_tolerance_mm", "path", "overrides")
 
 
 def _is_run(p: Path) -> bool:
@@ -93,10 +67,13 @@ def find_runs(paths: list[str], labels: list[str] | None = None) -> list[tuple[s
     for i, s in enumerate(paths):
         p = Path(s)
         label = labels[i] if labels is not None else (p.name or str(p))
+        subs = sorted(q for q in p.iterdir() if _is_run(q)) if p.is_dir() else []
         if _is_run(p):
+            if subs:
+                log.warning("runs[%d]=%s holds a run and protocol folders (%s): comparing "
+                            "the run, not the folders", i, s, ", ".join(q.name for q in subs))
             out.append((str(label), p))
             continue
-        subs = sorted(q for q in p.iterdir() if _is_run(q)) if p.is_dir() else []
         if not subs:
             raise ConfigError(f"runs[{i}]", s,
                               "a retnav-navigate output folder holding summary.json and "
@@ -105,7 +82,7 @@ def find_runs(paths: list[str], labels: list[str] | None = None) -> list[tuple[s
     return out
 
 
-def load_run(path: Path) -> tuple[dict[str, Any], Any]:
+def load_run(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:
     """A run's ``summary.json`` (dict) and ``trials.csv`` (a pandas DataFrame).
 
     Raises:
@@ -132,15 +109,19 @@ def load_run(path: Path) -> tuple[dict[str, Any], Any]:
     return summary, trials
 
 
-def run_row(label: str, path: Path, summary: dict[str, Any], trials: Any) -> dict[str, Any]:
+def run_row(label: str, path: Path, summary: dict[str, Any], trials: pd.DataFrame
+            ) -> dict[str, Any]:
     """One row of ``compare.csv`` (see :data:`TABLE_COLUMNS`), counted from ``trials``
-    (heights in mm above the retina, errors in mm, robot frame)."""
+    (heights in mm above the retina, errors in mm, robot frame) as the runner's summary
+    counts them: over the trials that did not fail, NaNs left out."""
+    done = trials[trials["status"] != "failed"]
+
     def mean(col: str) -> float:
-        v = trials[col].astype(float)
+        v = done[col].astype(float)
         return float(v.mean()) if v.notna().any() else math.nan
 
     def low(col: str) -> float:
-        v = trials[col].astype(float)
+        v = done[col].astype(float)
         return float(v.min()) if v.notna().any() else math.nan
 
     return {
@@ -151,10 +132,12 @@ def run_row(label: str, path: Path, summary: dict[str, Any], trials: Any) -> dic
         "eye_kind": summary.get("eye_kind", ""),
         "eye_seed": summary.get("eye_seed", ""),
         "trials": int(len(trials)),
-        "reached": int(trials["reached"].astype(bool).sum()),
-        "landed": int(trials["landed"].astype(bool).sum()),
-        "hits": int(trials["hit"].astype(bool).sum()),
-        "safe_stops": int((trials["status"] == "safe_stop").sum()),
+        "reached": int(done["reached"].astype(bool).sum()),
+        "landed": int(done["landed"].astype(bool).sum()),
+        "hits": int(done["hit"].astype(bool).sum()),
+        "safe_stops": int((done["status"] == "safe_stop").sum()),
+        "timeouts": int((done["status"] == "timeout").sum()),
+        "failed": int(len(trials) - len(done)),
         "mean_x_error_mm": mean("x_error_mm"),
         "mean_y_error_mm": mean("y_error_mm"),
         "final_clearance_mean_mm": mean("final_clearance_mm"),
@@ -162,6 +145,7 @@ def run_row(label: str, path: Path, summary: dict[str, Any], trials: Any) -> dic
         "lowest_mm": low("min_clearance_mm"),
         "mean_time_s": mean("time_s"),
         "stop_height_mm": float(summary.get("stop_height_mm", 0.0)),
+        "landed_tolerance_mm": float(summary.get("landed_tolerance_mm", LANDED_TOLERANCE_MM)),
         "path": str(path),
         "overrides": _overrides(path),
     }
@@ -179,25 +163,37 @@ def _overrides(path: Path) -> str:
     return ""
 
 
+def _cell(text: Any) -> str:
+    """A Markdown table cell: its pipes escaped."""
+    return str(text).replace("|", "\\|")
+
+
 def _markdown(rows: list[dict[str, Any]]) -> str:
-    head = ("| run | predictor, eye | reached | landed | hits | safe stops | X / Y (mm) | "
-            "final clearance mean / min (mm) | lowest (mm) | time (s) |")
+    head = ("| run | predictor, eye | reached | landed | hits | safe stops, time-outs, failed | "
+            "X / Y (mm) | final clearance mean / min (mm) | lowest (mm) | time (s) |")
     lines = ["# Navigation runs compared (retnav-compare)", "",
-             "Counted from each run's trials.csv (the world's truth); `landed`: within "
-             "0.05 mm of the goal in XY, above the retina and no higher than the stop "
-             "height + 0.05 mm.", "", head, "|" + "---|" * 10]
+             "Counted from each run's trials.csv (the world's truth) over the trials that did "
+             "not fail; `landed`: within the run's tolerance (0.05 mm) of the goal in XY, "
+             "above the retina and no higher than its stop height + that tolerance.", "",
+             head, "|" + "---|" * 10]
     for r in rows:
         pred = r["predictor"] + (f" ({r['predictor_path']})" if r["predictor_path"] else "")
         lines.append(
-            f"| {r['label']} ({r['protocol']}) | {pred}, {r['eye_kind']} {r['eye_seed']} | "
-            f"{r['reached']}/{r['trials']} | {r['landed']} | {r['hits']} | {r['safe_stops']} | "
+            f"| {_cell(r['label'])} ({r['protocol']}) | {_cell(pred)}, {r['eye_kind']} "
+            f"{r['eye_seed']} | {r['reached']}/{r['trials']} | {r['landed']} | {r['hits']} | "
+            f"{r['safe_stops']}, {r['timeouts']}, {r['failed']} | "
             f"{r['mean_x_error_mm']:.3f} / {r['mean_y_error_mm']:.3f} | "
             f"{r['final_clearance_mean_mm']:.3f} / {r['final_clearance_min_mm']:.3f} | "
             f"{r['lowest_mm']:.3f} | {r['mean_time_s']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
-def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[Any],
+def _text(label: str) -> str:
+    """``label`` for matplotlib: a $ is text, not math mode."""
+    return label.replace("$", r"\$")
+
+
+def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFrame],
                    ceiling_mm: float, title: str | None = None) -> None:
     """Write ``compare.png`` into ``out``: per run, each trial's stop height (dot, mm above
     the retina) and a line down to its lowest point, over the run's landed band."""
@@ -213,14 +209,14 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[Any],
     ax.axhline(0.0, color="k", lw=1)
     ax.text(-0.58, 0.005, "retina", va="bottom", fontsize=7)
     for i, (r, t) in enumerate(zip(rows, trials, strict=True)):
-        top = r["stop_height_mm"] + 0.05
+        top = r["stop_height_mm"] + r["landed_tolerance_mm"]
         ax.fill_between([i - 0.4, i + 0.4], 0.0, top, color="tab:green", alpha=0.14, lw=0)
         k = len(t)
         x = i + ((t["trial"].to_numpy() - (k - 1) / 2.0) / max(k, 1)) * 0.7
         stop = t["final_clearance_mm"].astype(float).to_numpy()
         lowest = t["min_clearance_mm"].astype(float).to_numpy()
         shown = stop.clip(max=ceiling_mm)
-        landed = t["landed"].astype(bool).to_numpy()
+        landed = t["landed"].astype(bool).to_numpy() & ~(stop > ceiling_mm)
         hit = t["hit"].astype(bool).to_numpy()
         above = stop > ceiling_mm
         ax.vlines(x, lowest.clip(max=ceiling_mm), shown, color="0.45", lw=0.8, zorder=2)
@@ -232,7 +228,7 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[Any],
         ax.scatter(x[hit], lowest[hit], s=24, color="tab:red", marker="x", zorder=4)
         ax.text(i, lo + 0.01, f"{r['landed']} landed\n{r['hits']} hits", ha="center",
                 va="bottom", fontsize=8)
-    ax.set_xticks(range(n), [r["label"].replace("/", "/\n") for r in rows], fontsize=8)
+    ax.set_xticks(range(n), [_text(r["label"]).replace("/", "/\n") for r in rows], fontsize=8)
     ax.set_xlim(-0.6, n - 0.4)
     ax.set_ylim(lo - 0.1, ceiling_mm + 0.05)
     ax.set_ylabel("height above the retina (mm)\ndot: at the stop; line: down to the lowest")
@@ -240,9 +236,9 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[Any],
         seen = dict.fromkeys(f"{r['predictor']}, {r['eye_kind']} eye {r['eye_seed']}"
                              for r in rows)
         title = "; ".join(seen)
-    ax.set_title(f"{title}\ngreen: landed (band: 0 to stop height + 0.05 mm); blue: not "
-                 f"landed (too high, or off in XY); red x: a hit, at its lowest point; "
-                 f"^: stopped above {ceiling_mm:g} mm", fontsize=9)
+    ax.set_title(f"{_text(title)}\ngreen: landed (band: 0 to stop height + tolerance); blue: "
+                 f"not landed (too high or low, or off in XY); red x: a hit, at its lowest "
+                 f"point; ^: stopped above {ceiling_mm:g} mm", fontsize=9)
     fig.tight_layout()
     with atomic_target(out / "compare.png") as tmp:
         fig.savefig(tmp, dpi=110)
@@ -269,7 +265,8 @@ def run_compare(app: CompareApp) -> dict[str, Any]:
     atomic_write_text(out / "compare.md", _markdown(rows))
     compare_figure(out, rows, trials, app.ceiling_mm, app.title)
     return {"output_dir": str(out.resolve()),
-            "files": ["compare.png", "compare.csv", "compare.md"], "runs": rows}
+            "files": ["compare.png", "compare.csv", "compare.md"], "runs": rows,
+            **write_run_files(out, app)}
 
 
 def json_safe(obj: Any) -> Any:

@@ -548,9 +548,44 @@ class NavigateApp(WorldApp):
         )
 
 
+@dataclass
+class CompareApp:
+    """Top-level config of ``retnav-compare`` (``configs/compare.yaml``).
+
+    Attributes:
+        runs: ``retnav-navigate`` output folders (see the module's docstring), at least one.
+        labels: one label per entry of ``runs``; null = each folder's name.
+        output_dir: where compare.png, compare.csv and compare.md go.
+        ceiling_mm: stops higher than this (mm above the retina) are drawn at it, marked.
+        title: the figure's title; null = a line naming the predictors and eye seeds.
+    """
+
+    runs: list[str] = field(default_factory=list)
+    labels: list[str] | None = None
+    output_dir: str = "data/compare"
+    ceiling_mm: float = 0.6
+    title: str | None = None
+
+    def validate(self) -> CompareApp:
+        """Check every field; raises :class:`ConfigError`."""
+        if not isinstance(self.runs, list) or not self.runs:
+            raise ConfigError("runs", self.runs,
+                              "a list of retnav-navigate output folders, e.g. "
+                              "'runs=[data/navigate/a,data/navigate/b]'")
+        if self.labels is not None and len(self.labels) != len(self.runs):
+            raise ConfigError("labels", self.labels,
+                              f"one label per run ({len(self.runs)}), or null for the "
+                              "folders' names")
+        number("ceiling_mm", self.ceiling_mm, 0.0, 100.0, lo_open=True, unit=" mm")
+        if not self.output_dir:
+            raise ConfigError("output_dir", self.output_dir, "a folder for the comparison")
+        return self
+
+
 def register_configs(cs: Any) -> None:
     """Store the navigation schemas in Hydra's ConfigStore."""
     cs.store(group="predictor", name="predictor_schema", node=PredictorConfig)
     cs.store(group="controller", name="controller_schema", node=navigation_controller())
     cs.store(group="faults", name="faults_schema", node=FaultConfig)
     cs.store(name="navigate_schema", node=NavigateApp)
+    cs.store(name="compare_schema", node=CompareApp)

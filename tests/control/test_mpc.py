@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 import pytest
@@ -478,42 +479,62 @@ def test_recentring_translation_follows_a_horizontal_jump_of_the_eye_exactly() -
     np.testing.assert_allclose(recentring_translation(p, a, port), 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize(("fails", "max_failures"), [(2, 20), (1, 1), (3, 3)])
-def test_open_sky_holds_and_plans_again_after_a_failed_plan(fails: int, max_failures: int,
-                                                              monkeypatch) -> None:
-    """A failed first plan holds the tip at rest and plans again next period, up to
-    max_plan_failures in a row (as the MPC does); then, and only then, a safe stop."""
+def _failing_open_sky(monkeypatch: pytest.MonkeyPatch, fails: int, **cfg: Any
+                      ) -> tuple[OpenSkyController, Any, dict[str, int], list[TipState]]:
+    """An open-sky controller whose first ``fails`` solves fail, recording the states."""
     sc = make_scenario(start_offset=(0.6, -0.4, 3.5))
-    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0,
-                                           max_plan_failures=max_failures))
-    ctrl.reset(sc.x0, sc.goal, None, sc.chance)
-    solve, n = ctrl._solve, {"calls": 0}
+    ctrl = OpenSkyController(OpenSkyConfig(approach_speed_mm_s=2.0, **cfg))
+    ctrl.reset(sc.x0, sc.goal, sc.p_s, sc.chance)
+    solve, n, states = ctrl._solve, {"calls": 0}, []
 
-    def failing(x, goal):
+    def failing(x: TipState, goal: np.ndarray) -> Any:
         n["calls"] += 1
         return "line_search_failed, rcm 0.4 mm, ineq 0" if n["calls"] <= fails else \
             solve(x, goal)
 
-    monkeypatch.setattr(ctrl, "_solve", failing)
-    step, states = ctrl.step, []
+    step = ctrl.step
 
-    def recording(x, *args):
+    def recording(x: TipState, *args: Any) -> MPCCommand:
         states.append(x)
         return step(x, *args)
 
+    monkeypatch.setattr(ctrl, "_solve", failing)
     monkeypatch.setattr(ctrl, "step", recording)
-    x, cmds, worst_g, _ = _run(ctrl, sc, max_steps=900)
-    held = [c for c in cmds if c.status == "holding"]
-    braking = [ctrl.config.stop_command(s) for s, c in zip(states, cmds, strict=True)
-               if c.status == "holding"]
+    return ctrl, sc, n, states
+
+
+@pytest.mark.parametrize(("fails", "max_failures"), [(2, 20), (1, 1), (3, 3)])
+def test_open_sky_brakes_and_plans_again_after_a_failed_plan(
+        fails: int, max_failures: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A failed first plan brakes the tip and plans again next period, up to
+    max_plan_failures (as the MPC holds); then, and only then, a safe stop."""
+    ctrl, sc, n, states = _failing_open_sky(monkeypatch, fails, max_plan_failures=max_failures)
+    x, cmds, worst_g, worst_rcm = _run(ctrl, sc, max_steps=900)
+    held = [i for i, c in enumerate(cmds) if c.status == "holding"]
     if fails >= max_failures:  # the last failure stops: no hold beyond the allowed ones
         assert len(held) == max_failures - 1 and cmds[-1].safe_stop
         assert "open-sky plan failed (line_search_failed" in cmds[-1].reason
         return
     assert len(held) == fails and n["calls"] == fails + 1
-    for c, u in zip(held, braking, strict=True):  # the hold brakes toward rest
-        assert not c.done and "hold: open-sky plan failed" in c.reason
-        np.testing.assert_allclose(c.u, u, atol=1e-9)
+    assert all(not cmds[i].done and "hold: open-sky plan failed" in cmds[i].reason
+               for i in held)
+    # the holds brake: the tip slows period by period, within its braking distance
+    speeds = [float(np.linalg.norm(states[i].v)) for i in held] + \
+        [float(np.linalg.norm(states[held[-1] + 1].v))]
+    assert all(b < a for a, b in zip(speeds, speeds[1:], strict=False))
+    c = ctrl.config
+    brake_mm = c.approach_speed_mm_s ** 2 / (2.0 * c.a_max_mm_s2)
+    assert np.linalg.norm(states[held[-1] + 1].p - states[held[0]].p) < brake_mm + 0.02
     assert cmds[-1].status == "reached"
     assert np.linalg.norm(x.p - (sc.goal + np.array([0, 0, 0.05]))) < 0.02
-    assert worst_g < 0.0
+    assert worst_g < 0.0 and worst_rcm < 0.01  # the retina kept, the shaft through the port
+
+
+def test_open_sky_times_out_while_its_plans_keep_failing(monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """Holding counts toward max_duration_s: failing plans end in a time-out, not a loop."""
+    ctrl, sc, n, _ = _failing_open_sky(monkeypatch, 10_000, max_plan_failures=10_000,
+                                       max_duration_s=4.0)
+    x, cmds, worst_g, _ = _run(ctrl, sc, max_steps=900)
+    assert cmds[-1].status == "timeout" and n["calls"] > 1
+    assert len(cmds) <= round(4.0 / PERIOD) + 2 and worst_g < 0.0

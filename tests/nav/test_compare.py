@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,7 +24,7 @@ def _result(i: int, stop: float, lowest: float, xy: tuple[float, float], status:
                        min_clearance_mm=lowest, time_s=5.0 + i)
 
 
-def _run(path, results: list[TrialResult], **summary) -> None:
+def _run(path: Path, results: list[TrialResult], **summary: Any) -> None:
     path.mkdir(parents=True)
     write_trials_csv(path / "trials.csv", results)
     s = {"protocol": "open_sky_cc", "predictor": "network", "predictor_path": "A",
@@ -34,36 +36,39 @@ def _run(path, results: list[TrialResult], **summary) -> None:
         f"output_dir={path}", "progress=false"]}))
 
 
-def _two_runs(tmp_path):
+def _two_runs(tmp_path: Path) -> tuple[list[TrialResult], list[TrialResult]]:
     a = [_result(0, 0.05, 0.05, (0.01, 0.02), landed=True),
          _result(1, 0.30, -0.04, (0.03, 0.00)),
-         _result(2, math.nan, math.nan, (math.nan, math.nan), status="safe_stop")]
+         _result(2, math.nan, math.nan, (math.nan, math.nan), status="safe_stop"),
+         # a trial that raised: counted apart, as the runner's summary does
+         _result(3, 0.0, -1.0, (0.5, 0.5), status="failed")]
     b = [_result(0, 0.12, 0.10, (0.02, 0.02), landed=True)]
     _run(tmp_path / "a", a)
     _run(tmp_path / "b", b, eye_seed=102)
     return a, b
 
 
-def test_the_table_counts_the_trials_truth(tmp_path) -> None:
+def test_the_table_counts_the_trials_truth(tmp_path: Path) -> None:
     a, _ = _two_runs(tmp_path)
     app = load("compare", [f"runs=[{tmp_path / 'a'},{tmp_path / 'b'}]", "labels=[one,two]",
                            f"output_dir={tmp_path / 'out'}"])
     s = run_compare(app)
     one, two = s["runs"]
     assert (one["label"], two["label"], two["eye_seed"]) == ("one", "two", 102)
-    assert (one["trials"], one["reached"], one["landed"], one["hits"], one["safe_stops"]) == \
-        (3, 2, 1, 1, 1)
+    assert (one["trials"], one["reached"], one["landed"], one["hits"], one["safe_stops"],
+            one["timeouts"], one["failed"]) == (4, 2, 1, 1, 1, 0, 1)
     # a trial without a stop (NaN) takes no part in the means and minima
     assert one["mean_x_error_mm"] == pytest.approx(0.02)
     assert one["final_clearance_mean_mm"] == pytest.approx(0.175)
     assert one["final_clearance_min_mm"] == pytest.approx(0.05)
     assert one["lowest_mm"] == pytest.approx(-0.04)
-    assert one["mean_time_s"] == pytest.approx(np.mean([r.time_s for r in a]))
+    assert one["mean_time_s"] == pytest.approx(np.mean([r.time_s for r in a[:3]]))
     out = tmp_path / "out"
     for f in s["files"]:
         assert (out / f).stat().st_size > 0
     md = (out / "compare.md").read_text()
-    assert "| one (open_sky_cc) |" in md and "| 2/3 | 1 | 1 | 1 |" in md
+    assert "| one (open_sky_cc) |" in md and "| 2/4 | 1 | 1 | 1, 0, 1 |" in md
+    assert (out / "config.yaml").is_file() and (out / "run.json").is_file()
     import pandas as pd
 
     t = pd.read_csv(out / "compare.csv")
@@ -72,10 +77,12 @@ def test_the_table_counts_the_trials_truth(tmp_path) -> None:
     assert t["overrides"][0] == "protocol=open_sky_cc geometry.shared_error_scale=0.5"
 
 
-def test_the_figure_is_drawn(tmp_path) -> None:
+def test_the_figure_is_drawn(tmp_path: Path) -> None:
     _two_runs(tmp_path)
+    # labels that would break a Markdown table or turn on matplotlib's math mode
     run_compare(load("compare", [f"runs=[{tmp_path / 'a'},{tmp_path / 'b'}]",
-                                 f"output_dir={tmp_path / 'out'}"]))
+                                 "labels=['a|b','$5 net']", f"output_dir={tmp_path / 'out'}"]))
+    assert "| a\\|b (open_sky_cc) |" in (tmp_path / "out" / "compare.md").read_text()
     import matplotlib.image as mpimg
 
     img = mpimg.imread(tmp_path / "out" / "compare.png")
@@ -83,9 +90,11 @@ def test_the_figure_is_drawn(tmp_path) -> None:
     # the landed band is drawn in green: some pixels are green-dominant
     rgb = img[..., :3]
     assert ((rgb[..., 1] > rgb[..., 0] + 0.03) & (rgb[..., 1] > rgb[..., 2] + 0.03)).any()
+    # run a's hit is drawn as a red x
+    assert ((rgb[..., 0] > 0.6) & (rgb[..., 1] < 0.3) & (rgb[..., 2] < 0.3)).any()
 
 
-def test_a_folder_of_protocol_runs_gives_a_column_each(tmp_path) -> None:
+def test_a_folder_of_protocol_runs_gives_a_column_each(tmp_path: Path) -> None:
     _run(tmp_path / "all" / "open_sky_cc", [_result(0, 0.1, 0.1, (0.0, 0.0), landed=True)])
     _run(tmp_path / "all" / "open_sky_no_cc", [_result(0, -0.01, -0.02, (0.0, 0.0))],
          protocol="open_sky_no_cc")
@@ -93,7 +102,7 @@ def test_a_folder_of_protocol_runs_gives_a_column_each(tmp_path) -> None:
     assert [lab for lab, _ in found] == ["net/open_sky_cc", "net/open_sky_no_cc"]
 
 
-def test_the_printed_summary_is_strict_json(tmp_path) -> None:
+def test_the_printed_summary_is_strict_json(tmp_path: Path) -> None:
     _two_runs(tmp_path)
     s = run_compare(load("compare", [f"runs=[{tmp_path / 'a'}]",
                                      f"output_dir={tmp_path / 'out'}"]))
@@ -106,25 +115,25 @@ def test_the_printed_summary_is_strict_json(tmp_path) -> None:
     (["runs=[x,y]", "labels=[one]"], "labels"),
     (["runs=[x]", "ceiling_mm=0"], "ceiling_mm"),
 ])
-def test_bad_configs_are_refused_by_name(overrides, field) -> None:
+def test_bad_configs_are_refused_by_name(overrides: list[str], field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         run_compare(load("compare", overrides))
 
 
-def test_a_folder_without_a_run_is_refused(tmp_path) -> None:
+def test_a_folder_without_a_run_is_refused(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(ConfigError, match=r"runs\[0\].*summary.json"):
         run_compare(load("compare", [f"runs=[{tmp_path / 'empty'}]"]))
 
 
-def test_an_old_trials_table_is_refused_naming_the_file(tmp_path) -> None:
+def test_an_old_trials_table_is_refused_naming_the_file(tmp_path: Path) -> None:
     _two_runs(tmp_path)
     (tmp_path / "a" / "trials.csv").write_text("trial,status\n0,reached\n")
     with pytest.raises(DataError, match=r"a/trials.csv.*landed"):
         run_compare(load("compare", [f"runs=[{tmp_path / 'a'}]"]))
 
 
-def test_a_real_run_compares(tmp_path) -> None:
+def test_a_real_run_compares(tmp_path: Path) -> None:
     """The runner's own outputs are what compare reads (a schema drift fails here)."""
     nav_out = tmp_path / "nav"
     run_protocol(load("navigate", ["protocol=open_sky_cc", "predictor=oracle",
@@ -140,7 +149,7 @@ def test_a_real_run_compares(tmp_path) -> None:
                                                            abs=1e-6)
 
 
-def _cli(*args: str):
+def _cli(*args: str) -> Any:
     import subprocess
     import sys
 
@@ -150,7 +159,7 @@ def _cli(*args: str):
                           timeout=120)
 
 
-def test_the_command_prints_strict_json_last_and_refuses_bad_input(tmp_path) -> None:
+def test_the_command_prints_strict_json_last_and_refuses_bad_input(tmp_path: Path) -> None:
     _two_runs(tmp_path)
     ok = _cli(f"runs=[{tmp_path / 'a'},{tmp_path / 'b'}]", f"output_dir={tmp_path / 'out'}")
     assert ok.returncode == 0, ok.stderr
