@@ -30,7 +30,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from retnav.atomic import atomic_target, atomic_write_text
+from retnav.atomic import atomic_write_text
 from retnav.errors import ConfigError, DataError
 from retnav.nav.config import CompareApp
 from retnav.nav.runner import LANDED_TOLERANCE_MM
@@ -197,11 +197,9 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFr
                    ceiling_mm: float, title: str | None = None) -> None:
     """Write ``compare.png`` into ``out``: per run, each trial's stop height (dot, mm above
     the retina) and a line down to its lowest point, over the run's landed band."""
-    import matplotlib
+    from retnav.nav.report import _plt, _save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     n = len(rows)
     fig, ax = plt.subplots(figsize=(max(5.0, 1.5 * n + 2.0), 5.2))
     floor = min([0.0] + [r["lowest_mm"] for r in rows if math.isfinite(r["lowest_mm"])])
@@ -240,9 +238,7 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFr
                  f"not landed (too high or low, or off in XY); red x: a hit, at its lowest "
                  f"point; ^: stopped above {ceiling_mm:g} mm", fontsize=9)
     fig.tight_layout()
-    with atomic_target(out / "compare.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, out / "compare.png", dpi=110)
 
 
 def run_compare(app: CompareApp) -> dict[str, Any]:
