@@ -152,15 +152,14 @@ def run_row(label: str, path: Path, summary: dict[str, Any], trials: pd.DataFram
 
 
 def _overrides(path: Path) -> str:
-    """The command-line overrides the run was made with (its ``run.json``, or the parent's
-    for a protocol folder), without ``output_dir`` and ``progress``; '' when unknown."""
-    for f in (path / "run.json", path.parent / "run.json"):
-        try:
-            cmd = json.loads(f.read_text()).get("command") or []
-        except (OSError, ValueError):
-            continue
-        return " ".join(a for a in cmd[1:] if not a.startswith(("output_dir=", "progress=")))
-    return ""
+    """The command-line overrides the run was made with (its ``run.json``; the runner writes
+    one into every protocol folder), without ``output_dir`` and ``progress``; '' when
+    unknown."""
+    try:
+        cmd = json.loads((path / "run.json").read_text()).get("command") or []
+    except (OSError, ValueError):
+        return ""
+    return " ".join(a for a in cmd[1:] if not a.startswith(("output_dir=", "progress=")))
 
 
 def _cell(text: Any) -> str:
