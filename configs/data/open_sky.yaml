@@ -12,3 +12,4 @@ augment:
   brightness: 0.0
   contrast: 0.0
   noise_std: 0.0
+  mirror: 0.0           # probability of reflecting a light-aligned sample across its light axis (docs/perception.md)

@@ -165,11 +165,18 @@ class PrepareConfig:
 
 @dataclass
 class Augment:
-    """Photometric augmentation (off by default), drawn per sample and applied alike to all
-    of a sample's views: brightness offset (fraction of 255), contrast gain, per-channel colour
-    gain (white balance), gamma (log-uniform in [1 / (1 + gamma), 1 + gamma]) and pixel noise
-    (std, grey levels). Nothing geometric: a shift or flip would break the image-to-robot
-    mapping that the label d lives in.
+    """Augmentation (off by default), drawn per sample and applied alike to all of a
+    sample's views. Photometric: brightness offset (fraction of 255), contrast gain,
+    per-channel colour gain (white balance), gamma (log-uniform in [1 / (1 + gamma),
+    1 + gamma]) and pixel noise (std, grey levels).
+
+    One geometric step, whose label moves with it: ``mirror``, the probability of reflecting a
+    light-aligned sample across its light axis (the view's u). The reflected sample is a
+    picture of another possible eye, the world reflected in the vertical plane through the
+    light pipe's tip and the goal: the shadow still falls along +u and the pipe keeps its
+    distance and height, the needle comes from the reflected side, view-frame Y changes
+    sign and the goal's pixel is reflected about that plane's image line. Any other shift or
+    flip would break the image-to-robot mapping that the label d lives in.
     """
 
     brightness: float = 0.0
@@ -177,9 +184,11 @@ class Augment:
     noise_std: float = 0.0
     color: float = 0.0
     gamma: float = 0.0
+    mirror: float = 0.0
 
     @property
     def active(self) -> bool:
+        """Whether any photometric step is on (the mirror is apart: it moves the labels)."""
         return (self.brightness > 0 or self.contrast > 0 or self.noise_std > 0
                 or self.color > 0 or self.gamma > 0)
 
@@ -203,8 +212,9 @@ class DataConfig:
         check.integer(f"{prefix}split_seed", self.split_seed, lo=0)
         for i, e in enumerate(self.holdout_eyes):
             check.integer(f"{prefix}holdout_eyes[{i}]", e, lo=0)
-        for name in ("brightness", "contrast", "noise_std"):
+        for name in ("brightness", "contrast", "noise_std", "color", "gamma"):
             check.nonneg(f"{prefix}augment.{name}", getattr(self.augment, name))
+        check.number(f"{prefix}augment.mirror", self.augment.mirror, 0.0, 1.0)
 
 
 @dataclass
