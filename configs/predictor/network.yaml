@@ -5,3 +5,4 @@ defaults:
 kind: network
 path: null
 backend: auto
+label_hover_mm: 0.0    # the training trajectories end 0.02-0.1 mm above the retina (README)

@@ -68,6 +68,11 @@ class PredictorConfig:
         seed: the oracle's noise seed.
         allow_eye_kind_mismatch: run a network on an eye of another kind than the ones its
             training cache held (sidecar ``training.cache_eye_kinds``); refused by default.
+        label_hover_mm: beyond the paper: how far above the retina the network's training
+            trajectories ended (the mean of ``collect.hover_mm``: 0.06 for its default
+            [0.02, 0.1]). The network learnt d to those end points, the loop (and the oracle)
+            means d to the retina, so the network's d is lowered by this along the robot's z
+            before anything reads it. 0 (the default) takes the network's d as it is.
     """
 
     kind: str = "oracle"
@@ -78,6 +83,7 @@ class PredictorConfig:
     error_from: str | None = None
     seed: int = 0
     allow_eye_kind_mismatch: bool = False
+    label_hover_mm: float = 0.0
 
     def validate(self, prefix: str = "predictor.") -> None:
         if self.kind not in PREDICTOR_KINDS:
@@ -93,6 +99,7 @@ class PredictorConfig:
                 raise ConfigError(f"{prefix}{name}", list(v), "three numbers >= 0 (x, y, z)")
         integer(f"{prefix}seed", self.seed, lo=0)
         boolean(f"{prefix}allow_eye_kind_mismatch", self.allow_eye_kind_mismatch)
+        number(f"{prefix}label_hover_mm", self.label_hover_mm, 0.0, 0.5, unit=" mm")
 
 
 @dataclass

@@ -221,6 +221,25 @@ def check_eye_kind(meta: dict[str, Any], app: NavigateApp) -> None:
                       "predictor.allow_eye_kind_mismatch=true")
 
 
+class HoverCorrected:
+    """A network predictor whose d reaches the retina, not its training trajectories' end
+    points (``predictor.label_hover_mm`` above it): d_z lowered by ``hover_mm`` (robot z),
+    the std untouched; every other attribute is the wrapped predictor's."""
+
+    def __init__(self, network: Any, hover_mm: float) -> None:
+        self._network, self.hover_mm = network, float(hover_mm)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._network, name)
+
+    def predict(self, image: np.ndarray, goal_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As the wrapped ``predict``: (N, 3) d mm and (N, 3) std mm, robot frame."""
+        d, sd = self._network.predict(image, goal_px)
+        d = np.array(d, dtype=np.float64, copy=True)
+        d[:, 2] -= self.hover_mm
+        return d, sd
+
+
 class Navigator:
     """Runs trials of one protocol on one world (build once, reuse across goals).
 
@@ -244,6 +263,8 @@ class Navigator:
             check_eye_kind(self.network.meta, app)
             table = self.network.meta.get("sigma2_table")
             self.sigma2 = Sigma2Table.from_artifact(table) if table else None
+            if app.predictor.label_hover_mm > 0:
+                self.network = HoverCorrected(self.network, app.predictor.label_hover_mm)
         self.oracle_error = self._oracle_error()
         self.shared_error = self._shared_error()
         self.last_loop: LoopState | None = None

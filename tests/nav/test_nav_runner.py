@@ -544,3 +544,60 @@ def test_the_loose_stop_reads_the_protocols_xy_source(tmp_path) -> None:
     assert "XY error" in out["belief"].reason and 0.2 < out["belief"].final_clearance_mm < 0.35
     assert "XY error" not in out["camera"].reason
     assert out["camera"].final_clearance_mm < 0.15
+
+
+class _HoverEndingNetwork:
+    """A perfect network trained on trajectories that ended ``hover`` mm above the retina:
+    the world's truth to that end point (the world is handed in once the Navigator has one)."""
+
+    def __init__(self, hover: float) -> None:
+        self.meta = {"training": {"cache_eye_kinds": ["open_sky"]}}
+        self.hover, self.world = hover, None
+
+    def predict(self, image, goal_px):
+        d = self.world.true_vectors(np.asarray(goal_px, float), self.hover)
+        return d, np.full_like(d, 0.005)
+
+
+def test_the_label_hover_brings_a_network_that_learnt_end_points_down_to_the_retina(
+        tmp_path) -> None:
+    """Trained to end points 0.08 mm up, the network's goal is 0.08 mm high and open_sky_cc
+    stops that much higher (0.13 mm); with predictor.label_hover_mm=0.08 the prediction it
+    hands on reaches the retina and the tip stops where the truth would put it (0.05)."""
+    from retnav.nav.loop import last_command
+    from retnav.nav.runner import HoverCorrected, TrialResult, TrialTrace
+
+    stops = {}
+    for hover in ("0.0", "0.08"):
+        app = load("navigate", ["protocol=open_sky_cc", "predictor=network",
+                                "predictor.path=/models/hover", "protocol.n_goals=1",
+                                f"predictor.label_hover_mm={hover}", f"output_dir={tmp_path}",
+                                "progress=false"])
+        net = _HoverEndingNetwork(0.08)
+        nav = Navigator(app, net)
+        net.world = nav.world
+        assert isinstance(nav.network, HoverCorrected) == (hover != "0.0")
+        assert nav.network.meta is net.meta  # everything but predict is the network's own
+        g = protocol_goals(app.protocol, nav.world.camera)[0]
+        if hover != "0.0":
+            d, _ = nav.network.predict(None, np.asarray(g, float)[None])
+            truth = nav.world.true_vectors(np.asarray(g, float)[None])
+            np.testing.assert_allclose(d[:, 2], truth[:, 2], atol=0.002)
+            # the end point lies on the pixel's ray, a little off z
+            np.testing.assert_allclose(d[:, :2], truth[:, :2], atol=0.01)
+        res, tr = TrialResult("open_sky_cc", 0, *g), TrialTrace(goal_px=g)
+        run = nav.begin(0, g, res, tr)
+        nav.finish(run, last_command(run.periods))
+        assert res.reached and not res.hit, res
+        stops[hover] = res.final_clearance_mm
+    assert stops["0.0"] - stops["0.08"] == pytest.approx(0.08, abs=0.01), stops
+    assert 0.0 < stops["0.08"] < 0.1
+
+
+@pytest.mark.parametrize("bad", [-0.01, 0.6, float("nan")])
+def test_a_label_hover_out_of_range_is_refused(tmp_path, bad) -> None:
+    from retnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="predictor.label_hover_mm"):
+        load("navigate", ["predictor=oracle", f"predictor.label_hover_mm={bad}",
+                          f"output_dir={tmp_path}"]).validate()
