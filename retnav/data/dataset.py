@@ -16,14 +16,13 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from retnav.data.bins import BinSpec
 from retnav.data.cache import Cache, load_cache
 from retnav.data.config import Augment, DataConfig
-from retnav.data.transforms import to_view_frame
+from retnav.data.transforms import mirror_light_aligned, to_view_frame
 from retnav.errors import ConfigError, DataError
 
 __all__ = ["Augment", "CacheDataset", "DataConfig", "RetinaDataModule", "make_loader",
-           "mirror_light_aligned", "split_by_trajectory"]
+           "split_by_trajectory"]
 
 
 def split_by_trajectory(
@@ -60,7 +59,7 @@ class CacheDataset(Dataset):
     ``y`` is (:func:`retnav.data.transforms.to_view_frame`), and a cache with a ``light``
     array adds ``light`` float32 (3,) (:func:`retnav.data.transforms.light_geometry`).
     ``augment.mirror`` reflects samples of a light-aligned cache across their light axis
-    (:func:`mirror_light_aligned`).
+    (:func:`retnav.data.transforms.mirror_light_aligned`).
     """
 
     def __init__(
@@ -90,7 +89,8 @@ class CacheDataset(Dataset):
         self._light = np.ascontiguousarray(a["light"]) if "light" in a else None
         self._images = a["images"]
         self._noise: np.ndarray | None = None
-        self._angle: np.ndarray | None = None
+        self._angle: np.ndarray | None = None  # set with the mirror on, as is the centre
+        self._centre = np.zeros(2)
         if self.augment.mirror > 0:
             if "angle" not in a or self._images.ndim != 5:
                 raise ConfigError(
@@ -175,60 +175,6 @@ def _frame_centre(cache: Cache) -> np.ndarray:
                         f"the manifest's sources, found {sorted(sizes)}; rebuild the cache")
     h, w = next(iter(sizes))
     return np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-
-
-def mirror_light_aligned(
-    images: np.ndarray,
-    goal_px: np.ndarray,
-    d: np.ndarray,
-    angle: np.ndarray,
-    centre: np.ndarray,
-    spec: BinSpec,
-    flip: np.ndarray,
-    y: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Reflect the ``flip`` samples of a light-aligned batch across their light axis.
-
-    The world reflected in the vertical plane through the goal and the light pipe's tip is
-    another possible eye, seen by the same camera: the pipe keeps its distance and height,
-    so the shadow still falls along the view's +u, and the needle comes from the other side.
-    A view turned by ``angle`` shows that plane along u, so the reflected views are the views
-    flipped top to bottom (the goal and the tip stay at their views' centres), view-frame
-    Y changes sign (image v runs along -Y), and the goal's pixel is reflected about the
-    plane's image line through the principal point's reflection, which keeps its distance
-    from the principal point (the perspective and the fall-off the network reads from it).
-
-    Args:
-        images: (N, K, S, S, 3) uint8 views. goal_px: (N, 2) float32 px, full frame.
-        d: (N, 3) float32 mm, view frame. angle: (N,) rad, the views' turn.
-        centre: (2,) px, the principal point. spec: the label bins.
-        flip: (N,) bool, which samples to reflect. y: (N, 3) int64 bin indices or None.
-    Returns:
-        (images, goal_px, y, d), new arrays where a sample is reflected; y recomputed from
-        the reflected d. A sample whose reflection leaves the bins, or puts the goal outside
-        the frame (2 * centre + 1 px wide and high), stays as it was.
-    """
-    d_new = d.copy()
-    d_new[:, 1] = -d_new[:, 1]
-    y_new, ok = spec.to_index(d_new)
-    a2 = 2.0 * np.asarray(angle, np.float64)
-    q = goal_px.astype(np.float64) - centre
-    c, s = np.cos(a2), np.sin(a2)
-    # reflection across the direction angle: R(2 angle) diag(1, -1)
-    g_new = centre + np.stack([c * q[:, 0] + s * q[:, 1], s * q[:, 0] - c * q[:, 1]], axis=1)
-    # a goal reflected out of the frame (its corners) is no picture this camera takes
-    inside = ((g_new >= -0.5) & (g_new < 2.0 * centre + 0.5)).all(axis=1)
-    flip = np.asarray(flip, bool) & ok & inside
-    if y is None:
-        y = y_new
-    images, goal_px, y, d = images.copy(), goal_px.copy(), y.copy(), d.copy()
-    if not flip.any():
-        return images, goal_px, y, d
-    images[flip] = images[flip][:, :, ::-1]
-    goal_px[flip] = g_new[flip].astype(goal_px.dtype)
-    y[flip] = y_new[flip]
-    d[flip] = d_new[flip]
-    return images, goal_px, y, d
 
 
 def _lut_u8(values: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from retnav import validate as check
+from retnav.data.bins import BinSpec
 from retnav.errors import ConfigError, DataError
 
 
@@ -219,6 +220,64 @@ def to_view_frame(d: np.ndarray, angle: np.ndarray, inverse: bool = False) -> np
     out[:, 0] = c * d[:, 0] - s * d[:, 1]
     out[:, 1] = s * d[:, 0] + c * d[:, 1]
     return out
+
+
+def mirror_light_aligned(
+    images: np.ndarray,
+    goal_px: np.ndarray,
+    d: np.ndarray,
+    angle: np.ndarray,
+    centre: np.ndarray,
+    spec: BinSpec,
+    flip: np.ndarray,
+    y: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Reflect the ``flip`` samples of a light-aligned batch across their light axis.
+
+    The world reflected in the vertical plane through the goal and the light pipe's tip is
+    another possible eye, seen by the same camera: the pipe keeps its distance and height,
+    so the shadow still falls along the view's +u, and the needle comes from the other side.
+    A view turned by ``angle`` (:func:`fovea_views`) shows that plane along u, so the
+    reflected views are the views flipped top to bottom (the goal and the tip stay at their
+    views' centres), view-frame Y changes sign (image v runs along -Y, :func:`to_view_frame`),
+    and the goal's pixel is reflected about the plane's image line through the principal
+    point's reflection, which keeps its distance from the principal point (the perspective
+    and the fall-off the network reads from it).
+
+    Args:
+        images: (N, K, S, S, 3) uint8 views. goal_px: (N, 2) float32 px, full frame.
+        d: (N, 3) float32 mm, view frame. angle: (N,) rad, the views' turn.
+        centre: (2,) px, the principal point. spec: the label bins.
+        flip: (N,) bool, which samples to reflect. y: (N, 3) int64 bin indices of ``d``, or
+            None to compute them.
+    Returns:
+        (images, goal_px, y, d), new arrays where a sample is reflected (the inputs as they
+        are when none is); y of a reflected sample recomputed from its reflected d. A sample
+        whose reflection leaves the bins, or puts the goal outside the frame
+        (2 * centre + 1 px wide and high), stays as it was.
+    """
+    if y is None:
+        y = spec.to_index(np.asarray(d, np.float64))[0]
+    rows = np.flatnonzero(np.asarray(flip, bool))
+    d_new = d[rows].copy()
+    d_new[:, 1] = -d_new[:, 1]
+    y_new, ok = spec.to_index(d_new)
+    a2 = 2.0 * np.asarray(angle, np.float64)[rows]
+    q = goal_px[rows].astype(np.float64) - centre
+    c, s = np.cos(a2), np.sin(a2)
+    # reflection across the direction angle: R(2 angle) diag(1, -1)
+    g_new = centre + np.stack([c * q[:, 0] + s * q[:, 1], s * q[:, 0] - c * q[:, 1]], axis=1)
+    # a goal reflected out of the frame (its corners) is no picture this camera takes
+    keep = ok & ((g_new >= -0.5) & (g_new < 2.0 * centre + 0.5)).all(axis=1)
+    if not keep.any():
+        return images, goal_px, y, d
+    rows = rows[keep]
+    images, goal_px, y, d = images.copy(), goal_px.copy(), y.copy(), d.copy()
+    images[rows] = images[rows][:, :, ::-1]
+    goal_px[rows] = g_new[keep].astype(goal_px.dtype)
+    y[rows] = y_new[keep]
+    d[rows] = d_new[keep]
+    return images, goal_px, y, d
 
 
 def std_to_robot(std: np.ndarray, angle: np.ndarray) -> np.ndarray:

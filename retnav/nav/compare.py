@@ -213,9 +213,9 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFr
         stop = t["final_clearance_mm"].astype(float).to_numpy()
         lowest = t["min_clearance_mm"].astype(float).to_numpy()
         shown = stop.clip(max=ceiling_mm)
-        landed = t["landed"].astype(bool).to_numpy() & ~(stop > ceiling_mm)
-        hit = t["hit"].astype(bool).to_numpy()
         above = stop > ceiling_mm
+        landed = t["landed"].astype(bool).to_numpy() & ~above
+        hit = t["hit"].astype(bool).to_numpy()
         ax.vlines(x, lowest.clip(max=ceiling_mm), shown, color="0.45", lw=0.8, zorder=2)
         ax.scatter(x[landed], shown[landed], s=18, color="tab:green", zorder=3)
         rest = ~landed & ~above

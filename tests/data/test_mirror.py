@@ -9,8 +9,8 @@ import pytest
 from retnav.data.bins import BinSpec
 from retnav.data.cache import Cache
 from retnav.data.config import Augment, DataConfig
-from retnav.data.dataset import CacheDataset, mirror_light_aligned
-from retnav.data.transforms import fovea_views, to_view_frame
+from retnav.data.dataset import CacheDataset
+from retnav.data.transforms import fovea_views, mirror_light_aligned, to_view_frame
 from retnav.errors import ConfigError
 
 SPEC = BinSpec((-8.54, -8.87, -7.0), 0.02, (854, 887, 360))
