@@ -25,6 +25,9 @@ collect:
   start_clearance_mm: [0.6, 5.0]
   hover_mm: [0.02, 0.1]
   max_lateral_mm: 5.0
+  descent_fraction: 0.0     # share of paths that bend into a near-vertical final descent
+  descent_mm: [0.3, 2.0]    # height of the bend above the goal
+  descent_lateral_mm: 0.2   # the bend's distance from the goal's vertical
   view_margin_px: 48.0
   image_format: jpeg
   jpeg_quality: 95

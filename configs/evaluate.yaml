@@ -12,6 +12,7 @@ output_dir: null          # null = <artifact>/../eval
 groups_mm: [0.0, 0.5, 1.0, 2.0, 4.0]   # edges; the last group is 4+ mm
 max_samples: 3000
 last_mm: 2.0
+slant_within_mm: 1.0        # slant.csv: Z error by approach slant within this distance
 write_sidecar: null       # sidecar's sigma^2 table: null = only on the training cache
 backend: auto
 seed: 0

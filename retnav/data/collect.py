@@ -2,7 +2,10 @@
 
 For each eye (seed S, S+1, ...) the needle starts at a random reachable point above the
 retina inside the view and moves in a straight line through the RCM, at a random speed, to a
-random hover point just above the retina; frames and states are recorded at 15 fps. One shard
+random hover point just above the retina; frames and states are recorded at 15 fps. A
+fraction ``collect.descent_fraction`` of the lines instead bend, at a point above the goal,
+into a near-vertical final descent: the way the navigation loop ends its approach, which
+straight lines from starts up to 5 mm aside almost never show. One shard
 (MCAP file) per eye, written atomically; a rerun skips complete shards with the same config
 hash and redoes incomplete ones. Shards run in parallel over local processes.
 """
@@ -32,20 +35,35 @@ from retnav.sim.config import WorldConfig
 
 @dataclass(frozen=True)
 class PlannedTrajectory:
-    """start, goal (3,) mm robot frame; goal_px (2,) the goal's pixel; speed mm/s; hover mm."""
+    """start, goal (3,) mm robot frame; goal_px (2,) the goal's pixel; speed mm/s; hover mm;
+    via (3,) mm robot frame, the bend above the goal of a descending path, or None for a
+    straight line."""
 
     start: np.ndarray
     goal: np.ndarray
     goal_px: np.ndarray
     speed: float
     hover: float
+    via: np.ndarray | None = None
+
+    def waypoints(self) -> np.ndarray:
+        """The path's corners (k, 3) mm robot frame, start first and goal last."""
+        corners = [self.start] + ([self.via] if self.via is not None else []) + [self.goal]
+        return np.stack(corners)
 
     def positions(self, fps: float) -> np.ndarray:
-        """Tip positions (n, 3) mm at ``fps``, equally spaced from start to goal inclusive."""
-        length = float(np.linalg.norm(self.goal - self.start))
-        n = max(2, int(math.ceil(length / (self.speed / fps))) + 1)
-        s = np.linspace(0.0, 1.0, n)[:, None]
-        return self.start + s * (self.goal - self.start)
+        """Tip positions (n, 3) mm at ``fps``, equally spaced in arc length along the path,
+        start and goal included."""
+        if self.via is None:  # the straight line, computed as before the bend existed
+            length = float(np.linalg.norm(self.goal - self.start))
+            n = max(2, int(math.ceil(length / (self.speed / fps))) + 1)
+            return self.start + np.linspace(0.0, 1.0, n)[:, None] * (self.goal - self.start)
+        corners = self.waypoints()
+        seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        n = max(2, int(math.ceil(cum[-1] / (self.speed / fps))) + 1)
+        s = np.linspace(0.0, cum[-1], n)
+        return np.stack([np.interp(s, cum, corners[:, i]) for i in range(3)], axis=1)
 
 
 def plan_trajectory(
@@ -68,12 +86,34 @@ def plan_trajectory(
         start[2] = float(world.surface_z(xy[None])[0]) + rng.uniform(*cfg.start_clearance_mm)
         if start[2] < goal[2] + 0.3 or not cam.in_view(cam.project(start), m):
             continue
-        path = goal + np.linspace(0, 1, 24)[:, None] * (start - goal)
+        via = None
+        # Drawn only when enabled, so that shards recorded without the option keep their bytes.
+        if cfg.descent_fraction > 0 and rng.uniform() < cfg.descent_fraction:
+            via = _descent_via(goal, start, cfg, rng)
+        corners = np.stack([goal] + ([via] if via is not None else []) + [start])
+        s = np.linspace(0, 1, 24)[:, None]
+        path = np.concatenate([a + s * (b - a)
+                               for a, b in zip(corners[:-1], corners[1:], strict=True)])
         if np.min(world.clearance(path[1:])) < 0.5 * cfg.hover_mm[0]:
             continue
         speed = float(rng.uniform(*cfg.speed_mm_s))
-        return PlannedTrajectory(start, goal, cam.project(goal), speed, hover)
+        return PlannedTrajectory(start, goal, cam.project(goal), speed, hover, via)
     raise SimulationError(f"no valid trajectory found in {tries} tries; relax collect.* ranges")
+
+
+def _descent_via(goal: np.ndarray, start: np.ndarray, cfg: CollectConfig,
+                 rng: np.random.Generator) -> np.ndarray:
+    """The bend (3,) mm robot frame of a descending path: ``descent_mm`` above the goal (at
+    most 90 % of the start's height over it) and within ``descent_lateral_mm`` of its vertical."""
+    h = min(float(rng.uniform(*cfg.descent_mm)), 0.9 * float(start[2] - goal[2]))
+    ang = rng.uniform(0, 2 * np.pi)
+    r = cfg.descent_lateral_mm * math.sqrt(rng.uniform())
+    return goal + np.array([r * math.cos(ang), r * math.sin(ang), h])
+
+
+# Options added after shards were recorded; at these values a shard's bytes are what they
+# were before the option existed, so they stay out of the hash and old shards stay valid.
+_NEUTRAL = {"descent_fraction": 0.0}
 
 
 def content_config(cfg: CollectConfig) -> dict[str, Any]:
@@ -81,6 +121,9 @@ def content_config(cfg: CollectConfig) -> dict[str, Any]:
     c = dataclasses.asdict(cfg)
     for k in ("workers", "progress", "num_eyes"):
         c.pop(k)
+    if c["descent_fraction"] == _NEUTRAL["descent_fraction"]:
+        for k in ("descent_fraction", "descent_mm", "descent_lateral_mm"):
+            c.pop(k)
     return c
 
 
@@ -175,7 +218,7 @@ def record_trajectory(
     Args:
         writer: the shard's open writer; world: its ``World``; cfg: the collect config.
         traj: the trajectory's index in the shard.
-        plan: the straight line to follow (robot frame, mm).
+        plan: the path to follow (robot frame, mm).
         minutes: minutes since the eye's preparation (the tissue's clouding).
         clock_ns: ns from the shard's start at the first frame.
     Returns:

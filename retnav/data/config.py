@@ -28,7 +28,9 @@ class CollectConfig:
 
     ``num_eyes=None`` takes the paper's count for the eye kind (12 open-sky, 14 intact).
     The tip starts ``start_clearance_mm`` above the retina, within ``max_lateral_mm`` of the
-    goal, and moves at ``speed_mm_s`` to a hover point ``hover_mm`` above the retina.
+    goal, and moves at ``speed_mm_s`` to a hover point ``hover_mm`` above the retina. With
+    probability ``descent_fraction`` the path bends ``descent_mm`` above the goal (within
+    ``descent_lateral_mm`` of its vertical) into a near-vertical final descent.
     """
 
     num_eyes: int | None = None
@@ -38,6 +40,9 @@ class CollectConfig:
     start_clearance_mm: list[float] = field(default_factory=lambda: [0.6, 5.0])
     hover_mm: list[float] = field(default_factory=lambda: [0.02, 0.1])
     max_lateral_mm: float = 5.0
+    descent_fraction: float = 0.0
+    descent_mm: list[float] = field(default_factory=lambda: [0.3, 2.0])
+    descent_lateral_mm: float = 0.2
     view_margin_px: float = 48.0
     image_format: str = "jpeg"
     jpeg_quality: int = 95
@@ -55,6 +60,10 @@ class CollectConfig:
                        unit=" mm")
         check.interval(f"{prefix}hover_mm", self.hover_mm, 0.0, 0.5, unit=" mm")
         check.number(f"{prefix}max_lateral_mm", self.max_lateral_mm, 0.0, 8.0, unit=" mm")
+        check.number(f"{prefix}descent_fraction", self.descent_fraction, 0.0, 1.0)
+        check.interval(f"{prefix}descent_mm", self.descent_mm, 0.05, 6.0, unit=" mm")
+        check.number(f"{prefix}descent_lateral_mm", self.descent_lateral_mm, 0.0, 2.0,
+                     unit=" mm")
         check.number(f"{prefix}view_margin_px", self.view_margin_px, 0.0, 200.0, unit=" px")
         check.choice(f"{prefix}image_format", self.image_format, ("jpeg", "png"))
         check.integer(f"{prefix}jpeg_quality", self.jpeg_quality, 50, 100)

@@ -25,6 +25,7 @@ class EvaluateApp:
         groups_mm: distance-group edges (mm); the last group is open (to infinity).
         max_samples: most samples predicted per split (a random subset; seed ``seed``).
         last_mm: "within the last N mm" metrics use |d| < last_mm.
+        slant_within_mm: ``slant.csv`` (Z error by approach slant) uses |d| < this.
         write_sidecar: write ``val_error_table`` and ``sigma2_table`` (the variances the
             navigation's geometry fit reads) into the artifact's sidecar. null (default) =
             true on the training cache, false on a foreign cache, so figures from another
@@ -40,6 +41,7 @@ class EvaluateApp:
     groups_mm: list[float] = field(default_factory=lambda: list(DEFAULT_EDGES_MM[:-1]))
     max_samples: int = 3000
     last_mm: float = 2.0
+    slant_within_mm: float = 1.0
     write_sidecar: bool | None = None
     backend: str = "auto"
     seed: int = 0
@@ -52,6 +54,7 @@ class EvaluateApp:
         check_edges([*self.groups_mm, math.inf], "groups_mm")
         check.integer("max_samples", self.max_samples, lo=1)
         check.positive("last_mm", self.last_mm, " mm")
+        check.positive("slant_within_mm", self.slant_within_mm, " mm")
         if self.write_sidecar is not None:
             check.boolean("write_sidecar", self.write_sidecar)
         check.choice("backend", self.backend, BACKENDS)

@@ -14,6 +14,10 @@ does, and ``output_dir`` gets:
   truth ``d_{x,y,z}_mm`` and error ``err_{x,y,z}_mm`` = prediction - truth (mm, robot frame);
 * ``groups.csv``: per split, distance group and axis: n, mean |error|, median, bias, std,
   sigma^2 (mm, mm^2);
+* ``slant.csv``: per split, within the last ``slant_within_mm``, Z error by the approach's
+  slant |d_xy| / |d| (0 = coming straight down, as the navigation loop ends; 1 = sideways):
+  n, bias and mean |error| (mm). A depth cue learnt from slanted approaches reads a vertical
+  one differently (docs/perception.md);
 * ``error_by_distance.png``: box plots of |error| by distance group per axis, the splits side
   by side (the paper's figure);
 * ``report.md``: the mean errors per axis beside the paper's, within the last 2 mm, by group;
@@ -143,6 +147,51 @@ def group_frame(errors: pd.DataFrame, edges_mm: np.ndarray) -> pd.DataFrame:
     return out[GROUP_COLUMNS]
 
 
+SLANT_EDGES = (0.0, 0.3, 0.6, 0.85, 1.0)
+SLANT_COLUMNS = ["split", "slant", "n", "mean_z_mm", "mean_abs_z_mm"]
+
+
+def slant_frame(errors: pd.DataFrame, within_mm: float = 1.0,
+                edges: tuple[float, ...] = SLANT_EDGES) -> pd.DataFrame:
+    """Z error near the goal by approach slant (:data:`SLANT_COLUMNS`).
+
+    Args:
+        errors: an :func:`error_frame`; samples with 0 < ``distance_mm`` < ``within_mm``
+            count (at the goal itself the slant is undefined).
+        edges: slant-group edges in [0, 1], slant = |d_xy| / |d| (the last group includes 1).
+
+    Returns:
+        one row per (split, slant group): n, mean Z error (bias; + = the goal read too high)
+        and mean |Z error|, mm; groups with no sample have n = 0 and NaN figures.
+    """
+    dist = errors["distance_mm"]
+    near = errors[(dist < within_mm) & (dist > 1e-6)]
+    slant = np.hypot(near["d_x_mm"], near["d_y_mm"]) / near["distance_mm"]
+    labels = [f"{a:g}-{b:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    g = np.clip(np.searchsorted(np.asarray(edges), slant.to_numpy(), side="right") - 1,
+                0, len(labels) - 1)
+    df = pd.DataFrame({
+        "split": pd.Categorical(near["split"], categories=list(dict.fromkeys(errors["split"]))),
+        "slant": pd.Categorical.from_codes(g, labels),
+        "err": near["err_z_mm"].to_numpy()})
+    grouped = df.groupby(["split", "slant"], observed=False)["err"]
+    out = pd.DataFrame({"n": grouped.size(), "mean_z_mm": grouped.mean(),
+                        "mean_abs_z_mm": grouped.apply(lambda e: e.abs().mean())})
+    return out.reset_index()[SLANT_COLUMNS]
+
+
+def _slant_section(slant: pd.DataFrame, within_mm: float) -> list[str]:
+    lines = [f"## Z error within the last {within_mm:g} mm by approach slant", "",
+             "slant = |d_xy| / |d|: 0 is straight down (how the navigation loop ends its "
+             "approach), 1 sideways. Bias + = the goal read too high.", "",
+             "| split | slant | n | Z bias | Z mean abs |", "|---|---|---|---|---|"]
+    for r in slant.itertuples(index=False):
+        lines.append(f"| {r.split} | {r.slant} | {r.n} | "
+                     f"{_fmt(None if pd.isna(r.mean_z_mm) else r.mean_z_mm)} | "
+                     f"{_fmt(None if pd.isna(r.mean_abs_z_mm) else r.mean_abs_z_mm)} |")
+    return lines + [""]
+
+
 def _write_csv(path: Path, df: pd.DataFrame, decimals: int) -> None:
     with atomic_target(path) as tmp:
         df.round(decimals).to_csv(tmp, index=False)
@@ -222,7 +271,8 @@ def _group_section(groups: pd.DataFrame) -> list[str]:
 
 
 def write_report(path: Path, tables: dict[str, dict[str, Any]], groups: pd.DataFrame,
-                 kind: str, meta: dict[str, Any], png: str) -> None:
+                 kind: str, meta: dict[str, Any], png: str,
+                 slant: pd.DataFrame | None = None, slant_within_mm: float = 1.0) -> None:
     """The Markdown report: mean errors beside the paper's, last-mm errors, group tables.
 
     Args:
@@ -232,6 +282,8 @@ def write_report(path: Path, tables: dict[str, dict[str, Any]], groups: pd.DataF
         meta: ``artifact``, ``cache_dir``, ``max_samples``, ``wall_s`` and, for a foreign
             cache, ``note``.
         png: the box plot's file name (relative to the report).
+        slant: the :func:`slant_frame` of the same errors, if any, within
+            ``slant_within_mm``.
     """
     paper = PAPER_MAE_MM.get(kind)
     lines = [f"# Depth-perception evaluation ({kind})", "",
@@ -267,6 +319,8 @@ def write_report(path: Path, tables: dict[str, dict[str, Any]], groups: pd.DataF
         lines.append("")
     lines += [f"![error by distance]({png})", "", "## By distance group (mean |error|, mm)", ""]
     lines += _group_section(groups)
+    if slant is not None:
+        lines += _slant_section(slant, slant_within_mm)
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -378,6 +432,8 @@ def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
     groups = group_frame(errors, edges)
     _write_csv(out / "errors.csv", errors, 5)
     _write_csv(out / "groups.csv", groups, 6)
+    slant = slant_frame(errors, app.slant_within_mm)
+    _write_csv(out / "slant.csv", slant, 6)
     kinds = sorted({s.get("eye_kind", "?") for s in cache.manifest.get("sources", [])}) \
         if foreign else training.get("cache_eye_kinds") or sorted(
             {s.get("eye_kind", "?") for s in cache.manifest.get("sources", [])})
@@ -387,7 +443,7 @@ def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     info = {"artifact": str(Path(app.artifact).resolve()), "cache_dir": str(cache_dir),
             "max_samples": app.max_samples, "wall_s": wall, "note": note}
-    write_report(out / "report.md", tables, groups, kind, info, png)
+    write_report(out / "report.md", tables, groups, kind, info, png, slant, app.slant_within_mm)
     ref = "val" if "val" in tables else next(iter(tables))
     if write_sidecar:
         update_sidecar(app.artifact, val_error_table={"split": ref, **tables[ref]},

@@ -135,3 +135,47 @@ def test_hydra_multirun_joblib_one_job_per_eye(tmp_path):
     subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
     for s in (0, 1):
         verify_recording(shard_path(str(tmp_path), "open_sky", s))
+
+
+def test_descending_paths_bend_above_the_goal_and_end_vertical():
+    from retnav.data.collect import PlannedTrajectory, config_hash, plan_trajectory
+    from retnav.sim.world import World
+
+    wc = world_cfg("open_sky", 0)
+    world = World(wc)
+    cfg = tiny_collect(descent_fraction=1.0, descent_mm=[0.5, 1.0], descent_lateral_mm=0.1)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        plan = plan_trajectory(world, cfg, rng)
+        assert plan.via is not None
+        lateral = np.linalg.norm(plan.via[:2] - plan.goal[:2])
+        height = plan.via[2] - plan.goal[2]
+        assert lateral <= 0.1 + 1e-12 and 0.5 * 0.9 - 1e-12 <= height <= 1.0 + 1e-12
+        assert plan.start[2] > plan.via[2]
+        p = plan.positions(15.0)
+        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        # constant speed along the polyline: every step equal but the one cutting the corner
+        arc = steps.max()
+        assert arc <= plan.speed / 15.0 + 1e-9
+        assert np.sum(~np.isclose(steps, arc, rtol=0, atol=1e-9)) <= 1
+        assert np.allclose(p[0], plan.start) and np.allclose(p[-1], plan.goal)
+        # the last frames come straight down: slant |xy| / |d| below the bend's
+        near = p[np.linalg.norm(p - plan.goal, axis=1) < 0.9 * height]
+        d = plan.goal - near
+        assert np.all(np.linalg.norm(d[:, :2], axis=1) <= 0.2 * np.linalg.norm(d, axis=1) + 1e-9)
+        # the path passes through its bend (within one step)
+        assert np.min(np.linalg.norm(p - plan.via, axis=1)) <= steps.max()
+    # a straight plan and the default config are what they were before the option existed
+    st = PlannedTrajectory(np.array([0.0, 0, 3]), np.array([1.0, 0, 0]), np.zeros(2), 1.5, 0.05)
+    q = st.positions(15.0)
+    assert np.allclose(np.diff(q, axis=0), (q[1] - q[0])[None])
+    assert config_hash(wc, tiny_collect()) != config_hash(wc, cfg)
+    assert config_hash(wc, tiny_collect()) == config_hash(
+        wc, tiny_collect(descent_mm=[0.4, 1.0], descent_lateral_mm=0.3))
+
+
+def test_descent_fraction_is_validated():
+    from retnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="collect.descent_fraction"):
+        tiny_collect(descent_fraction=1.5).validate()

@@ -74,6 +74,7 @@ def test_train_export_evaluate_chain(trained, tiny_cache) -> None:
     report = (ev / "report.md").read_text()
     assert "| paper (validation) | — | 0.058 | 0.044 | 0.087 |" in report
     assert (ev / "error_by_distance.png").stat().st_size > 5000
+    assert "by approach slant" in report and (ev / "slant.csv").is_file()
     rows = list(csv.DictReader(open(ev / "errors.csv")))
     assert {r["split"] for r in rows} == {"train", "val"}
     s2 = meta["sigma2_table"]
@@ -102,6 +103,30 @@ def test_train_export_evaluate_chain(trained, tiny_cache) -> None:
         if g["n"]:
             assert abs(g["mean_abs_mm"][2] - float(row["mean_abs_mm"])) < 1e-5
             assert abs(g["std_mm"][2] - float(row["std_mm"])) < 1e-5
+
+
+def test_slant_frame_groups_z_error_by_approach_slant() -> None:
+    import pandas as pd
+
+    from retnav.eval.evaluate import ERROR_COLUMNS, error_frame, slant_frame
+
+    # straight down, 45 degrees, sideways; one sample too far from the goal to count and one
+    # at the goal (no slant)
+    truth = np.array([[0.0, 0.0, -0.5], [0.3, 0.0, -0.3], [0.0, -0.6, 0.0], [0.0, 0.0, -3.0],
+                      [0.0, 0.0, -0.2], [0.0, 0.0, 0.0]])
+    err = np.array([[0, 0, 0.08], [0, 0, -0.02], [0, 0, -0.1], [0, 0, 5.0], [0, 0, -0.04],
+                    [0, 0, 1.0]])
+    ids = np.arange(6)
+    errors = error_frame("val", truth + err, truth, ids, ids, ids)
+    assert list(errors.columns) == ERROR_COLUMNS
+    t = slant_frame(pd.concat([errors]), within_mm=1.0).set_index("slant")
+    assert list(t.index) == ["0-0.3", "0.3-0.6", "0.6-0.85", "0.85-1"]
+    assert list(t["n"]) == [2, 0, 1, 1]
+    assert np.isclose(t.loc["0-0.3", "mean_z_mm"], 0.02)
+    assert np.isclose(t.loc["0-0.3", "mean_abs_z_mm"], 0.06)
+    assert np.isclose(t.loc["0.6-0.85", "mean_z_mm"], -0.02)  # slant 0.707
+    assert np.isclose(t.loc["0.85-1", "mean_z_mm"], -0.1)  # slant exactly 1 is in the last
+    assert np.isnan(t.loc["0.3-0.6", "mean_z_mm"])
 
 
 def test_resume_auto_continues_from_the_last_checkpoint(tiny_cache, tmp_path) -> None:
