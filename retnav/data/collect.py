@@ -48,8 +48,7 @@ class PlannedTrajectory:
 
     def waypoints(self) -> np.ndarray:
         """The path's corners (k, 3) mm robot frame, start first and goal last."""
-        corners = [self.start] + ([self.via] if self.via is not None else []) + [self.goal]
-        return np.stack(corners)
+        return _corners(self.start, self.via, self.goal)
 
     def positions(self, fps: float) -> np.ndarray:
         """Tip positions (n, 3) mm at ``fps``, equally spaced in arc length along the path,
@@ -90,7 +89,7 @@ def plan_trajectory(
         # Drawn only when enabled, so that shards recorded without the option keep their bytes.
         if cfg.descent_fraction > 0 and rng.uniform() < cfg.descent_fraction:
             via = _descent_via(goal, start, cfg, rng)
-        corners = np.stack([goal] + ([via] if via is not None else []) + [start])
+        corners = _corners(goal, via, start)  # from the goal, as the straight check always was
         s = np.linspace(0, 1, 24)[:, None]
         path = np.concatenate([a + s * (b - a)
                                for a, b in zip(corners[:-1], corners[1:], strict=True)])
@@ -99,6 +98,11 @@ def plan_trajectory(
         speed = float(rng.uniform(*cfg.speed_mm_s))
         return PlannedTrajectory(start, goal, cam.project(goal), speed, hover, via)
     raise SimulationError(f"no valid trajectory found in {tries} tries; relax collect.* ranges")
+
+
+def _corners(a: np.ndarray, via: np.ndarray | None, b: np.ndarray) -> np.ndarray:
+    """(k, 3) mm: a, the bend if any, b."""
+    return np.stack([a] + ([via] if via is not None else []) + [b])
 
 
 def _descent_via(goal: np.ndarray, start: np.ndarray, cfg: CollectConfig,
@@ -111,17 +115,14 @@ def _descent_via(goal: np.ndarray, start: np.ndarray, cfg: CollectConfig,
     return goal + np.array([r * math.cos(ang), r * math.sin(ang), h])
 
 
-# Options added after shards were recorded; at these values a shard's bytes are what they
-# were before the option existed, so they stay out of the hash and old shards stay valid.
-_NEUTRAL = {"descent_fraction": 0.0}
-
-
 def content_config(cfg: CollectConfig) -> dict[str, Any]:
     """The collect settings that change a shard's bytes (not workers, progress, eye count)."""
     c = dataclasses.asdict(cfg)
     for k in ("workers", "progress", "num_eyes"):
         c.pop(k)
-    if c["descent_fraction"] == _NEUTRAL["descent_fraction"]:
+    # Off, the bend draws nothing and a shard's bytes are what they were before the option
+    # existed: its settings stay out of the hash, so older shards stay valid.
+    if c["descent_fraction"] == 0.0:
         for k in ("descent_fraction", "descent_mm", "descent_lateral_mm"):
             c.pop(k)
     return c
