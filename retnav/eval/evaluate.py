@@ -167,16 +167,17 @@ def slant_frame(errors: pd.DataFrame, within_mm: float = 1.0,
     dist = errors["distance_mm"]
     near = errors[(dist < within_mm) & (dist > 1e-6)]
     slant = np.hypot(near["d_x_mm"], near["d_y_mm"]) / near["distance_mm"]
-    labels = [f"{a:g}-{b:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    labels = group_labels(np.asarray(edges))
     g = np.clip(np.searchsorted(np.asarray(edges), slant.to_numpy(), side="right") - 1,
                 0, len(labels) - 1)
     df = pd.DataFrame({
         "split": pd.Categorical(near["split"], categories=list(dict.fromkeys(errors["split"]))),
         "slant": pd.Categorical.from_codes(g, labels),
         "err": near["err_z_mm"].to_numpy()})
-    grouped = df.groupby(["split", "slant"], observed=False)["err"]
-    out = pd.DataFrame({"n": grouped.size(), "mean_z_mm": grouped.mean(),
-                        "mean_abs_z_mm": grouped.apply(lambda e: e.abs().mean())})
+    df["abs"] = df["err"].abs()
+    grouped = df.groupby(["split", "slant"], observed=False)
+    out = pd.DataFrame({"n": grouped["err"].size(), "mean_z_mm": grouped["err"].mean(),
+                        "mean_abs_z_mm": grouped["abs"].mean()})
     return out.reset_index()[SLANT_COLUMNS]
 
 
