@@ -239,6 +239,15 @@ def write_report(folder: Path, summaries: list[dict[str, Any]], fig_root: Path) 
               "the protocol's stop distance plus 0.05 mm (0.3 mm for the rows with the "
               "loose 300 um stop). The final clearance is the tip's "
               "height above the retina at the stop.", ""]
+    budget = [s for s in summaries if s.get("fit_error_mean_mm") is not None]
+    if budget:
+        lines += ["The stop's budget, mean over the trials (mm): the final clearance is the "
+                  "fitted retina's error (+: read high) plus the chance constraint's margin "
+                  "over it plus the tip's height over that margin.", ""]
+        lines += [f"- {s['protocol']}: {_f(s.get('final_clearance_mean_mm'), 3)} = "
+                  f"{_f(s['fit_error_mean_mm'], 3)} + {_f(s.get('margin_mean_mm'), 3)} + "
+                  f"{_f(s.get('above_margin_mean_mm'), 3)}" for s in budget]
+        lines.append("")
     extra = [s for s in summaries if s["failed"] or s["timeouts"] or s["safe_stops"]]
     for s in extra:
         lines.append(f"- {s['protocol']}: {s['failed']} failed, {s['timeouts']} timeouts, "

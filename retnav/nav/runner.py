@@ -60,7 +60,8 @@ TRIAL_FIELDS = (
     "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
     "geometry_s", "refit_s", "refits", "replans", "n_periods", "mean_solve_ms", "max_solve_ms",
     "median_period_wall_ms", "median_loop_ms",
-    "max_penetration_mm", "fault", "fault_first_s", "fault_reaction_s", "error",
+    "max_penetration_mm", "fit_error_mm", "margin_mm", "above_margin_mm",
+    "fault", "fault_first_s", "fault_reaction_s", "error",
 )
 
 
@@ -124,6 +125,11 @@ class TrialResult:
     median_period_wall_ms: float = math.nan
     median_loop_ms: float = math.nan
     max_penetration_mm: float = 0.0   # deepest below the retina's surface, mm (0: none)
+    # the stop's height split (mm; NaN without a retina constraint), see :func:`stop_budget`:
+    # final_clearance = fit_error + margin + above_margin
+    fit_error_mm: float = math.nan
+    margin_mm: float = math.nan
+    above_margin_mm: float = math.nan
     fault: str = "none"               # the injected fault (faults.kind)
     fault_first_s: float = math.nan   # when it first hit, s (NaN: it never did)
     fault_reaction_s: float = math.nan  # from then to the loop's first reaction, s
@@ -183,6 +189,33 @@ def landed(xy_error_mm: float, final_clearance_mm: float, stop_height_mm: float,
     if not (math.isfinite(xy_error_mm) and math.isfinite(final_clearance_mm)):
         return False
     return bool(xy_error_mm <= tol_mm and 0.0 < final_clearance_mm <= stop_height_mm + tol_mm)
+
+
+def stop_budget(chance: Any, p: np.ndarray, clearance_mm: float) -> tuple[float, float, float]:
+    """Split a stop's true height above the retina into what set it, at the tip's XY.
+
+    ``chance``: the loop's last retina constraint (robot frame, the eye pose followed);
+    ``p``: (3,) mm, the tip, robot frame; ``clearance_mm``: its true height above the retina.
+    Returns (``fit_error``, ``margin``, ``above_margin``), mm, summing to ``clearance_mm``:
+    the fitted retina's height above the true one (+: the fit reads the retina high, and the
+    tip stops high with it); the constraint's margin, the height of its boundary over the
+    fitted retina; and the tip's height over that boundary (what the plan left above it).
+    NaN where the tip's XY is outside the fit's footprint or an input is missing.
+    """
+    nan = (math.nan, math.nan, math.nan)
+    if chance is None or not math.isfinite(clearance_mm):
+        return nan
+    from retnav.control.constraints import lift_to_feasible
+    from retnav.errors import GeometryError
+    p = np.asarray(p, float).reshape(3)
+    try:
+        z_fit = float(np.asarray(chance.ellipsoid.surface_z(p[None, :2])).reshape(-1)[0])
+    except GeometryError:
+        return nan
+    _, margin = lift_to_feasible(chance, np.array([p[0], p[1], z_fit]), margin_mm=0.0,
+                                 tol_mm=1e-4)
+    est = float(p[2]) - z_fit
+    return clearance_mm - est, float(margin), est - float(margin)
 
 
 def trained_eye_kinds(meta: dict[str, Any]) -> list[str]:
@@ -590,6 +623,10 @@ class Navigator:
         res.min_clearance_mm = float(w.log.min_clearance_mm) if w.log.history else math.nan
         res.hit = bool(w.log.hit)
         res.max_penetration_mm = float(w.log.max_penetration_mm)
+        chance = None if loop.chance is None else \
+            loop.chance.shifted(eye_offset(loop.chance_shift))  # the pose the loop followed
+        res.fit_error_mm, res.margin_mm, res.above_margin_mm = stop_budget(
+            chance, p, res.final_clearance_mm)
         res.landed = landed(res.xy_error_mm, res.final_clearance_mm,
                             self.app.protocol.stop_height_mm)
         res.time_s = float(elapsed_s)
@@ -699,6 +736,10 @@ def summarise(app: NavigateApp, results: list[TrialResult], wall_s: float,
         "mean_xy_error_mm": _mean([r.xy_error_mm for r in done]),
         "final_clearance_mean_mm": _mean(clear),
         "final_clearance_min_mm": min(clear) if clear else None,
+        # the stop's budget (stop_budget): final clearance = fit error + margin + above margin
+        "fit_error_mean_mm": _mean([r.fit_error_mm for r in done]),
+        "margin_mean_mm": _mean([r.margin_mm for r in done]),
+        "above_margin_mean_mm": _mean([r.above_margin_mm for r in done]),
         "mean_time_s": _mean([r.time_s for r in done]),
         "mean_scleral_force_mN": _mean([r.mean_scleral_force_mN for r in done]),
         "max_scleral_force_mN": max((r.max_scleral_force_mN for r in done), default=None),

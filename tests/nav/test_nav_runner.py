@@ -52,6 +52,17 @@ def test_each_protocol_runs_end_to_end_with_the_oracle(tmp_path, protocol) -> No
             assert float(r["xy_error_mm"]) <= 0.05
             assert 0.0 < float(r["final_clearance_mm"]) <= app.protocol.stop_height_mm + 0.05
     clear = [float(r["final_clearance_mm"]) for r in rows]
+    # the stop's budget adds up to the clearance, trial by trial; the oracle's fit is good
+    # to tens of um (its noise, one fit from the click), and the margin is positive
+    for r in rows:
+        parts = [float(r[k]) for k in ("fit_error_mm", "margin_mm", "above_margin_mm")]
+        if protocol in NO_CC:
+            assert all(np.isnan(parts)), parts
+        else:
+            assert sum(parts) == pytest.approx(float(r["final_clearance_mm"]), abs=3e-6)  # csv
+            assert abs(parts[0]) < 0.05 and parts[1] > 0.0, parts
+    if protocol not in NO_CC:
+        assert "The stop's budget" in (out / "report.md").read_text()
     assert s["final_clearance_min_mm"] == pytest.approx(min(clear), abs=1e-6)
     assert s["final_clearance_mean_mm"] == pytest.approx(np.mean(clear), abs=1e-6)
     # physical sanity on the truth: forces never above the sclera's safe limit
@@ -343,6 +354,32 @@ def test_a_shared_depth_error_modelled_in_the_constraint_keeps_the_tip_off_the_r
     assert shared.landed and not shared.hit, (shared.final_clearance_mm, shared.xy_error_mm)
     # the margin it bought is the modelled error's, less the bias it covers: 0.116 - 0.08
     assert 0.0 < shared.min_clearance_mm and shared.final_clearance_mm < 0.08, shared
+    # the stop's budget names the cause: a retina fitted 0.08 mm low, and the margin over it
+    for r in (bare, shared):
+        assert r.fit_error_mm + r.margin_mm + r.above_margin_mm == \
+            pytest.approx(r.final_clearance_mm, abs=1e-9)
+        assert r.fit_error_mm == pytest.approx(-0.08, abs=0.02), r
+    assert shared.margin_mm > 2.326 * 0.05 - 0.005 > bare.margin_mm + 0.05, (shared, bare)
+
+
+def test_the_stop_budget_splits_the_height_into_fit_error_margin_and_rest() -> None:
+    """A sphere of radius 12 mm whose lower sheet is the plane z = 0 at the pole, its centre
+    uncertain by sigma = 0.03 mm along z only: the 99 % boundary lies z_0.99 sigma = 0.0698 mm
+    over the fitted retina. A tip 0.2 mm over the fit, truly 0.25 mm over the retina: the fit
+    reads 0.05 mm low, and the tip is 0.2 - 0.0698 mm over the boundary."""
+    from retnav.geometry.chance import ChanceConstraint
+    from retnav.nav.runner import stop_budget
+
+    Sigma = np.zeros((9, 9))
+    Sigma[2, 2] = 0.03 ** 2
+    ch = ChanceConstraint(np.array([0.0, 0.0, 12.0]), np.eye(3) / 12.0, Sigma)
+    fit_err, margin, rest = stop_budget(ch, np.array([0.0, 0.0, 0.2]), 0.25)
+    assert margin == pytest.approx(2.3263 * 0.03, abs=2e-4)
+    assert fit_err == pytest.approx(0.05, abs=1e-9)
+    assert rest == pytest.approx(0.2 - margin, abs=1e-9)
+    # no constraint, or a tip outside the fit's footprint: nothing to split
+    assert all(np.isnan(stop_budget(None, np.zeros(3), 0.1)))
+    assert all(np.isnan(stop_budget(ch, np.array([20.0, 0.0, 0.2]), 0.1)))
 
 
 def test_a_shared_depth_error_is_read_from_the_artifact_and_none_for_the_oracle(
