@@ -67,17 +67,25 @@ def probe_trials(nav: Any, n_trials: int, marks_mm: tuple[float, ...] = DEFAULT_
 
 def _probed(w: Any, run: Any, trial: int, goal_px: np.ndarray, patch_px: np.ndarray,
             marks: list[float], rows: list[dict[str, float]]) -> Any:
-    """``run``'s periods, passed through; at each mark reached, one row onto ``rows``."""
+    """``run``'s periods, passed through; at each mark reached, one row onto ``rows``.
+
+    Each period's frame is rendered before its command moves the tip (by up to a few
+    hundredths of a mm at 15 Hz), so the truth it is scored against is the world as it was
+    when that frame was taken, kept from the end of the period before."""
     todo = list(marks)
-    for cmd in run.periods:
-        tip = w.state.p.copy()
+
+    def world_now() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         goal_pt, ok = w.retina_at_pixels(goal_px[None])
-        dist = float(np.linalg.norm(goal_pt[0] - tip)) if ok[0] else np.inf
+        pts, seen = w.retina_at_pixels(patch_px)
+        return w.state.p.copy(), (goal_pt[0] if ok[0] else None), pts, seen
+
+    tip, goal_pt, pts, seen = world_now()  # the first period's frame sees this world
+    for cmd in run.periods:
+        dist = float(np.linalg.norm(goal_pt - tip)) if goal_pt is not None else np.inf
         if todo and dist <= todo[0]:
             mark = todo[0]
             while todo and dist <= todo[0]:
                 todo.pop(0)
-            pts, seen = w.retina_at_pixels(patch_px)
             d_hat, _ = run.loop.predictor.predict(run.loop.frame, patch_px[seen])
             e = d_hat - (pts[seen] - tip)
             rows.append(dict(trial=trial, mark_mm=mark, distance_mm=dist,
@@ -85,6 +93,7 @@ def _probed(w: Any, run: Any, trial: int, goal_px: np.ndarray, patch_px: np.ndar
                              bias_z_mm=float(e[:, 2].mean()),
                              mae_z_mm=float(np.abs(e[:, 2]).mean())))
         yield cmd
+        tip, goal_pt, pts, seen = world_now()  # what the next period's frame will see
 
 
 def plot_probe(df: Any, path: Path, title: str) -> None:

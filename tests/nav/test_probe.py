@@ -30,6 +30,33 @@ def test_the_probe_finds_a_bias_where_it_was_put(tmp_path, far_biased) -> None:
     assert far > 0.6 - 0.1 - abs(plain["bias_z_mm"].iloc[0]) and abs(near) < 0.1
 
 
+class FrameTimed:
+    """The oracle as a network is: its answer about a frame is fixed when the frame is taken.
+    The loop predicts the goal pixel alone from each period's frame before the period's
+    command moves the tip; asked about more pixels later in that period (the probe, the
+    geometry step), this answers for the tip where it was at that prediction."""
+
+    def __init__(self, inner, world) -> None:
+        self.inner, self.world, self.tip = inner, world, None
+
+    def predict(self, image, goal_px):
+        if len(goal_px) == 1 or self.tip is None:  # the period's goal prediction
+            self.tip = self.world.state.p.copy()
+        d, s = self.inner.predict(image, goal_px)  # the oracle reads the world's tip now
+        return d + (self.world.state.p - self.tip), s
+
+
+def test_the_probe_scores_a_frame_against_the_world_it_showed(tmp_path) -> None:
+    """Through an image-timed oracle the probe reads only the oracle's own small error at
+    each mark. Scored against the tip after the period's command, it read the tip's fall in
+    one period as a bias: -0.09, -0.09 and -0.03 mm at these marks here, at 15 Hz."""
+    nav = _nav(tmp_path)
+    df = probe_trials(nav, 1, marks_mm=(2.0, 1.5, 1.0),
+                      predictor=lambda inner: FrameTimed(inner, nav.world))
+    assert list(df["mark_mm"]) == [2.0, 1.5, 1.0]
+    assert np.abs(df["bias_z_mm"]).max() < 0.012, df
+
+
 def test_marks_must_decrease(tmp_path) -> None:
     with pytest.raises(ConfigError, match="marks_mm"):
         probe_trials(_nav(tmp_path), 1, marks_mm=(1.0, 2.0))
