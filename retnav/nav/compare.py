@@ -12,7 +12,11 @@ the way, which a mean hides. This module reads the folders' ``summary.json`` and
 - ``compare.csv`` and ``compare.md``: one row per run (reached, landed, hits, safe stops,
   time-outs, failed trials, mean X / Y error, final clearance mean and min, the lowest point,
   mean time, and which predictor, eye seed and protocol produced it), counted as the runner's
-  ``summary.json`` counts; the CSV adds the run's command-line overrides (its ``run.json``);
+  ``summary.json`` counts; the CSV adds the run's command-line overrides (its ``run.json``)
+  and the means of the stop's budget (:func:`retnav.nav.runner.stop_budget`);
+- ``budget.png``, where a run's ``trials.csv`` has the stop's budget: per run, each trial's
+  fitted retina's error, the constraint's margin and the tip's height over it, which add up
+  to its stop's height, so that what lifts one run's stops over another's shows;
 - ``config.yaml`` and ``run.json`` of the comparison itself.
 
     retnav-compare 'runs=[data/navigate/a,data/navigate/b]' 'labels=[paper,looks]'
@@ -29,6 +33,8 @@ import logging
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from retnav.atomic import atomic_write_text
 from retnav.errors import ConfigError, DataError
@@ -50,7 +56,11 @@ TABLE_COLUMNS = ("label", "protocol", "predictor", "predictor_path", "eye_kind",
                  "trials", "reached", "landed", "hits", "safe_stops", "timeouts", "failed",
                  "mean_x_error_mm", "mean_y_error_mm", "final_clearance_mean_mm",
                  "final_clearance_min_mm", "lowest_mm", "mean_time_s", "stop_height_mm",
-                 "landed_tolerance_mm", "path", "overrides")
+                 "landed_tolerance_mm", "fit_error_mean_mm", "margin_mean_mm",
+                 "above_margin_mean_mm", "path", "overrides")
+
+#: trials.csv's stop budget (newer runs; absent from older ones), in the order they add up.
+BUDGET_COLUMNS = ("fit_error_mm", "margin_mm", "above_margin_mm")
 
 
 def _is_run(p: Path) -> bool:
@@ -117,6 +127,8 @@ def run_row(label: str, path: Path, summary: dict[str, Any], trials: pd.DataFram
     done = trials[trials["status"] != "failed"]
 
     def mean(col: str) -> float:
+        if col not in done.columns:
+            return math.nan
         v = done[col].astype(float)
         return float(v.mean()) if v.notna().any() else math.nan
 
@@ -146,6 +158,9 @@ def run_row(label: str, path: Path, summary: dict[str, Any], trials: pd.DataFram
         "mean_time_s": mean("time_s"),
         "stop_height_mm": float(summary.get("stop_height_mm", 0.0)),
         "landed_tolerance_mm": float(summary.get("landed_tolerance_mm", LANDED_TOLERANCE_MM)),
+        "fit_error_mean_mm": mean("fit_error_mm"),
+        "margin_mean_mm": mean("margin_mm"),
+        "above_margin_mean_mm": mean("above_margin_mm"),
         "path": str(path),
         "overrides": _overrides(path),
     }
@@ -240,6 +255,55 @@ def compare_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFr
     _save(fig, out / "compare.png", dpi=110)
 
 
+def has_budget(trials: pd.DataFrame) -> bool:
+    """Whether a run's trials carry the stop's budget (:data:`BUDGET_COLUMNS`), finite for at
+    least one trial (rows without a retina constraint have NaN)."""
+    return all(c in trials.columns for c in BUDGET_COLUMNS) and bool(
+        trials[list(BUDGET_COLUMNS)].astype(float).notna().all(axis=1).any())
+
+
+def budget_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFrame]) -> bool:
+    """Write ``budget.png`` into ``out`` for the runs whose trials carry the stop's budget:
+    per run, three strips (mm) of the trials' fitted retina's error, margin and height over
+    it, each with its mean. Returns False (and writes nothing) when no run has one."""
+    from retnav.nav.report import _plt, _save
+
+    keep = [(r, t) for r, t in zip(rows, trials, strict=True) if has_budget(t)]
+    if not keep:
+        return False
+    plt = _plt()
+    names = ("fitted retina's error\n(+: read high)", "constraint's margin",
+             "tip over the margin")
+    colours = ("tab:orange", "tab:purple", "tab:gray")
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.9 * len(keep) + 2.0), 4.6))
+    ax.axhline(0.0, color="k", lw=0.8)
+    rng = np.random.default_rng(0)  # the strips' jitter, the same on every drawing
+    for i, (r, t) in enumerate(keep):
+        v = t[list(BUDGET_COLUMNS)].astype(float).dropna()
+        for j, (col, c) in enumerate(zip(BUDGET_COLUMNS, colours, strict=True)):
+            x0 = i + (j - 1) * 0.27
+            y = v[col].to_numpy()
+            ax.scatter(x0 + rng.uniform(-0.07, 0.07, len(y)), y, s=12, color=c, alpha=0.7,
+                       label=names[j] if i == 0 else None, zorder=3)
+            ax.hlines(float(np.mean(y)), x0 - 0.11, x0 + 0.11, color="k", lw=2, zorder=4)
+        clear = t["final_clearance_mm"].astype(float)
+        ax.text(i, ax.get_ylim()[0], f"stop {clear.mean():.3f} mm\n{r['landed']} landed",
+                ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(range(len(keep)), [_text(r["label"]).replace("/", "/\n") for r, _ in keep],
+                  fontsize=8)
+    ax.set_xlim(-0.6, len(keep) - 0.4)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo - 0.04, hi)
+    for txt in ax.texts:  # the counts sit at the floor, under the strips
+        txt.set_y(lo - 0.035)
+    ax.set_ylabel("mm (the three add up to the stop's height\nabove the retina; bar: mean)")
+    ax.set_title("What sets each stop's height: the stop's budget per trial", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    _save(fig, out / "budget.png", dpi=110)
+    return True
+
+
 def run_compare(app: CompareApp) -> dict[str, Any]:
     """Compare the runs of ``app`` (validated here) and write compare.png, compare.csv and
     compare.md into ``app.output_dir``; returns the JSON summary (``output_dir``, ``files``
@@ -259,8 +323,10 @@ def run_compare(app: CompareApp) -> dict[str, Any]:
     atomic_write_text(out / "compare.csv", table.to_csv(index=False))
     atomic_write_text(out / "compare.md", _markdown(rows))
     compare_figure(out, rows, trials, app.ceiling_mm, app.title)
-    return {"output_dir": str(out.resolve()),
-            "files": ["compare.png", "compare.csv", "compare.md"], "runs": rows,
+    files = ["compare.png", "compare.csv", "compare.md"]
+    if budget_figure(out, rows, trials):
+        files.append("budget.png")
+    return {"output_dir": str(out.resolve()), "files": files, "runs": rows,
             **write_run_files(out, app)}
 
 

@@ -77,6 +77,31 @@ def test_the_table_counts_the_trials_truth(tmp_path: Path) -> None:
     assert t["overrides"][0] == "protocol=open_sky_cc geometry.shared_error_scale=0.5"
 
 
+def test_the_stop_budget_is_averaged_and_drawn_where_the_runs_have_it(tmp_path: Path) -> None:
+    """A run whose trials carry the stop's budget gets its means in the table and a strip in
+    budget.png; a run without one (NaN: no retina constraint, or an older trials.csv) gets
+    NaN means and no strip, and with no run having one there is no figure."""
+    a = [_result(i, 0.1 + 0.01 * i, 0.05, (0.01, 0.01), landed=True) for i in range(3)]
+    for i, r in enumerate(a):
+        r.fit_error_mm, r.margin_mm = 0.02 * i, 0.053
+        r.above_margin_mm = r.final_clearance_mm - r.fit_error_mm - r.margin_mm
+    _run(tmp_path / "a", a)
+    _run(tmp_path / "b", [_result(0, 0.12, 0.10, (0.02, 0.02), landed=True)])
+    s = run_compare(load("compare", [f"runs=[{tmp_path / 'a'},{tmp_path / 'b'}]",
+                                     f"output_dir={tmp_path / 'out'}"]))
+    one, two = s["runs"]
+    assert one["fit_error_mean_mm"] == pytest.approx(0.02)
+    assert one["margin_mean_mm"] == pytest.approx(0.053)
+    assert (one["fit_error_mean_mm"] + one["margin_mean_mm"] + one["above_margin_mean_mm"]
+            == pytest.approx(one["final_clearance_mean_mm"]))
+    assert math.isnan(two["fit_error_mean_mm"])
+    assert "budget.png" in s["files"]
+    assert (tmp_path / "out" / "budget.png").stat().st_size > 10_000
+    s = run_compare(load("compare", [f"runs=[{tmp_path / 'b'}]",
+                                     f"output_dir={tmp_path / 'out2'}"]))
+    assert "budget.png" not in s["files"] and not (tmp_path / "out2" / "budget.png").exists()
+
+
 def test_the_figure_is_drawn(tmp_path: Path) -> None:
     _two_runs(tmp_path)
     # labels that would break a Markdown table or turn on matplotlib's math mode
