@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from retnav.atomic import atomic_target, atomic_write_text
+from retnav.control.constraints import lift_to_feasible
 from retnav.errors import ConfigError, GeometryError, RetnavError
 from retnav.nav.config import PAPER_TABLE_I, NavigateApp
 from retnav.nav.faults import FaultInjector, FaultyController, FaultyPredictor, FaultySensors
@@ -205,8 +206,6 @@ def stop_budget(chance: Any, p: np.ndarray, clearance_mm: float) -> tuple[float,
     nan = (math.nan, math.nan, math.nan)
     if chance is None or not math.isfinite(clearance_mm):
         return nan
-    from retnav.control.constraints import lift_to_feasible
-    from retnav.errors import GeometryError
     p = np.asarray(p, float).reshape(3)
     try:
         z_fit = float(np.asarray(chance.ellipsoid.surface_z(p[None, :2])).reshape(-1)[0])
