@@ -277,9 +277,10 @@ def budget_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFra
     colours = ("tab:orange", "tab:purple", "tab:gray")
     fig, ax = plt.subplots(figsize=(max(5.0, 1.9 * len(keep) + 2.0), 4.6))
     ax.axhline(0.0, color="k", lw=0.8)
+    values = [t[list(BUDGET_COLUMNS)].astype(float).dropna() for _, t in keep]
+    floor = min(0.0, *(float(v.to_numpy().min()) for v in values)) - 0.08  # room for counts
     rng = np.random.default_rng(0)  # the strips' jitter, the same on every drawing
-    for i, (r, t) in enumerate(keep):
-        v = t[list(BUDGET_COLUMNS)].astype(float).dropna()
+    for i, ((r, t), v) in enumerate(zip(keep, values, strict=True)):
         for j, (col, c) in enumerate(zip(BUDGET_COLUMNS, colours, strict=True)):
             x0 = i + (j - 1) * 0.27
             y = v[col].to_numpy()
@@ -287,15 +288,12 @@ def budget_figure(out: Path, rows: list[dict[str, Any]], trials: list[pd.DataFra
                        label=names[j] if i == 0 else None, zorder=3)
             ax.hlines(float(np.mean(y)), x0 - 0.11, x0 + 0.11, color="k", lw=2, zorder=4)
         clear = t["final_clearance_mm"].astype(float)
-        ax.text(i, ax.get_ylim()[0], f"stop {clear.mean():.3f} mm\n{r['landed']} landed",
+        ax.text(i, floor + 0.005, f"stop {clear.mean():.3f} mm\n{r['landed']} landed",
                 ha="center", va="bottom", fontsize=8)
     ax.set_xticks(range(len(keep)), [_text(r["label"]).replace("/", "/\n") for r, _ in keep],
                   fontsize=8)
     ax.set_xlim(-0.6, len(keep) - 0.4)
-    lo, hi = ax.get_ylim()
-    ax.set_ylim(lo - 0.04, hi)
-    for txt in ax.texts:  # the counts sit at the floor, under the strips
-        txt.set_y(lo - 0.035)
+    ax.set_ylim(bottom=floor)
     ax.set_ylabel("mm (the three add up to the stop's height\nabove the retina; bar: mean)")
     ax.set_title("What sets each stop's height: the stop's budget per trial", fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
