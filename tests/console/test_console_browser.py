@@ -115,7 +115,10 @@ def test_click_a_goal_watch_it_land_then_stop_a_second_one(browser, tmp_path: Pa
         T = st["period_s"]
         stop = st["stop"]
         assert 0.0 <= stop["applied_t"] - stop["requested_t"] <= T + 1e-9
-        assert stop["latency_ms"] <= 2e3 * T + 50.0  # wall time; the exact check is above
+        # wall time: a few periods on a quiet machine, 206 ms once with the suite sharing its 2
+        # cores with a collection; the bound catches a stop left queued to the plan's end (s).
+        # The exact check, in the world's time, is the line above.
+        assert stop["latency_ms"] <= 1000.0
         a_max = 10.0  # robot.a_max_mm_s2: braking from <= 3 mm/s takes ceil(3 / (a T)) periods
         t_rest = stop["applied_t"] + (math.ceil(3.0 / (a_max * T)) + 2) * T
         page.wait_for_function(f"window.consoleStats.state.t > {t_rest}", timeout=10_000)
