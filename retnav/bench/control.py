@@ -10,6 +10,9 @@ load average is reported because other jobs on the machine inflate the medians):
       the MPC's default "model" forward pass.
     * warm_solve_closed_loop_ms_median: the same with the closed-loop (DDP) forward pass.
     * mpc_step_ms_median: a whole ``MPCController.step`` (checks, solve, diagnostics).
+    * warm_solve_cpu_ms_median, mpc_step_cpu_ms_median: the same two in the process's CPU
+      time (time.process_time), which other jobs on the machine do not inflate: the figures to
+      compare with each other when the two loops may have run under different load.
     * warm_cost_gap_rel_median: (cost of the warm plan - cost after solving the same step to
       convergence) / the latter; warm_rcm_residual_um_max: the warm plans' largest RCM
       residual (um).
@@ -230,40 +233,44 @@ def _mpc_config(sc: dict[str, Any], **kw: Any) -> MPCConfig:
 def _warm_states(cfg: MPCConfig, steps: int, sc: dict[str, Any]):
     """Closed-loop MPC run of `steps` periods on the pure dynamics.
 
-    Returns (controller, [(state, plan controls (T, 6))] before each step, MPC step times ms).
+    Returns (controller, [(state, plan controls (T, 6))] before each step, MPC step wall
+    times ms, MPC step CPU times ms).
     """
     ctrl = MPCController(cfg)
     ctrl.reset(sc["x0"], sc["goal"], sc["p_s"], sc["chance"])
     world = TipDynamics(cfg.control_period_s)
     x = sc["x0"]
-    states, step_ms = [], []
+    states, step_ms, step_cpu_ms = [], [], []
     for _ in range(steps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         cmd = ctrl.step(x, sc["goal"], float(np.linalg.norm(sc["goal"] - x.p)), None, sc["p_s"])
         step_ms.append((time.perf_counter() - t0) * 1e3)
+        step_cpu_ms.append((time.process_time() - c0) * 1e3)
         if cmd.done:
             raise RuntimeError(f"benchmark MPC run stopped early: {cmd.reason}")
         states.append((x, ctrl._us.copy()))
         x = world.step(x, cmd.u)
-    return ctrl, states, step_ms[1:]  # the first step is the cold solve
+    return ctrl, states, step_ms[1:], step_cpu_ms[1:]  # the first step is the cold solve
 
 
 def _warm_ms(rollout: str, repeats: int, sc: dict[str, Any]) -> dict[str, float]:
     """Median, 10th and 90th percentiles of one warm MPC solve (shift + solve), and the
-    median MPC step (solve + checks + diagnostics), ms."""
+    median MPC step (solve + checks + diagnostics), ms wall time; the two medians also in
+    CPU time (``cpu_median``, ``step_cpu_median``)."""
     cfg = _mpc_config(sc, rollout=rollout)
-    ctrl, states, step_ms = _warm_states(cfg, max(repeats // 4, 3), sc)
+    ctrl, states, step_ms, step_cpu_ms = _warm_states(cfg, max(repeats // 4, 3), sc)
     prob = ctrl.problem
     period = cfg.control_period_s
     world = TipDynamics(period)
-    ts, gaps, rcm = [], [], []
+    ts, cpu, gaps, rcm = [], [], [], []
     for i in range(repeats):
         x, us = states[1 + i % (len(states) - 1)]
         prob.set_initial_state(world.step(x, us[0]))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         warm = shift_controls(us, period / prob.dt)
         res = ctrl.solver.solve(prob, warm, max_iter=cfg.max_iter_warm)
         ts.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
         if i < len(states) - 1:  # how far the warm plan is from the converged one
             full = ctrl.solver.solve(prob, warm, max_iter=cfg.max_iter_cold)
             gaps.append((res.evaluation.cost - full.evaluation.cost) / abs(full.evaluation.cost))
@@ -273,6 +280,8 @@ def _warm_ms(rollout: str, repeats: int, sc: dict[str, Any]) -> dict[str, float]
         "p10": float(np.percentile(ts, 10)),
         "p90": float(np.percentile(ts, 90)),
         "step_median": float(np.median(step_ms)),
+        "cpu_median": float(np.median(cpu)),
+        "step_cpu_median": float(np.median(step_cpu_ms)),
         "cost_gap_median": float(np.median(gaps)),
         "rcm_max_um": float(np.max(rcm) * 1e3),
     }
@@ -306,6 +315,8 @@ def run(small: bool = False) -> list[dict]:
         "warm_solve_ms_p90": warm["p90"],
         "warm_solve_closed_loop_ms_median": warm_cl["median"],
         "mpc_step_ms_median": warm["step_median"],
+        "warm_solve_cpu_ms_median": warm["cpu_median"],
+        "mpc_step_cpu_ms_median": warm["step_cpu_median"],
         "warm_cost_gap_rel_median": warm["cost_gap_median"],
         "warm_rcm_residual_um_max": warm["rcm_max_um"],
         "warm_iterations": mcfg.max_iter_warm,

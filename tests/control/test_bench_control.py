@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -20,6 +21,8 @@ TIMES_MS = (
     "warm_solve_closed_loop_ms_median",
     "mpc_step_ms_median",
     "cold_solve_closed_loop_ms_median",
+    "warm_solve_cpu_ms_median",
+    "mpc_step_cpu_ms_median",
 )
 
 
@@ -39,8 +42,12 @@ def test_bench_control_small() -> None:
     assert row["cold_solve_ms_median"] > 0.1 and row["warm_solve_ms_median"] > 0.1
     assert 2 * (row["cold_solve_ms_median"] + row["cold_solve_closed_loop_ms_median"]) < wall_ms
     assert row["warm_solve_ms_p10"] <= row["warm_solve_ms_median"] <= row["warm_solve_ms_p90"]
-    # a whole MPC step includes a warm solve
-    assert row["mpc_step_ms_median"] > 0.5 * row["warm_solve_ms_median"]
+    # a whole MPC step includes a warm solve: compared in CPU time, because the two loops'
+    # wall times can differ by 3x when another job shares the cores during one of them
+    assert row["mpc_step_cpu_ms_median"] > 0.5 * row["warm_solve_cpu_ms_median"]
+    # the process's CPU time cannot exceed its wall time times the cores (ms, not s or us; 2 ms
+    # of slack for the clocks' granularity)
+    assert row["warm_solve_cpu_ms_median"] <= row["warm_solve_ms_median"] * os.cpu_count() + 2
     assert row["cold_status"] == "converged" and row["cold_closed_loop_status"] == "converged"
     assert isinstance(row["cold_iterations"], int) and row["cold_iterations"] >= 2
     assert row["warm_rcm_residual_um_max"] <= 5.0  # the MPC's own safety threshold
