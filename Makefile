@@ -57,7 +57,8 @@ bench: $(STAMP)
 # The CPU recipe (README): record 16 open-sky eyes / 24 intact eyes x 100 trajectories (light
 # pipe pose drawn per eye) plus one held-out eye whose light pipe sits outside the training range,
 # build the light-aligned fovea cache with cross-goal samples (open sky: and views at x1, x2
-# centred on the tip), train the fovea network for 55 min, export and evaluate.
+# centred on the tip), train the fovea network for 55 min, export and evaluate, and add the
+# int8 graph (predictor.backend=onnx_int8; the float32 one stays the default).
 # `make -j2 cpu-recipe` runs the two kinds side by side, one core each.
 REC := data/cpu_small/rec
 PREP := prepare.input=fovea prepare.image_size=64 'prepare.fovea_factors=[1,2,4,8]' \
@@ -76,6 +77,7 @@ cpu-recipe-open-sky: $(STAMP)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/open_sky \
 		output_dir=data/cpu_small/cache/open_sky $(PREP_OPEN_SKY)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small
+	$(VENV)/bin/retnav-quantize artifact=data/runs/cpu_small/artifact
 
 cpu-recipe-intact: $(STAMP)
 	$(VENV)/bin/retnav-collect eye=intact eye.seed=0 collect.num_eyes=24 \
@@ -85,6 +87,7 @@ cpu-recipe-intact: $(STAMP)
 	$(VENV)/bin/retnav-prepare input_dir=$(REC)/intact \
 		output_dir=data/cpu_small/cache/intact $(PREP_INTACT)
 	OMP_NUM_THREADS=$(RECIPE_THREADS) $(VENV)/bin/retnav-train +experiment=cpu_small_intact
+	$(VENV)/bin/retnav-quantize artifact=data/runs/cpu_small_intact/artifact
 
 # The paper's Table I and force studies in simulation (oracle by default; ARTIFACT=... for a net).
 # With ARTIFACT, the rows of the eye kind the network was trained on.
@@ -94,10 +97,10 @@ table1: $(STAMP)
 
 # The headline: Table I driven by the CPU recipe's networks, each on its kind's held-out eye
 # (seed 100, light pipe outside the training range), 20 goals a row. ROWS='[a,b]' runs only
-# those rows (default: every row of each kind).
+# those rows (default: every row of each kind); BACKEND=onnx_int8 runs the int8 graph.
 OS_ART ?= data/runs/cpu_small/artifact
 IN_ART ?= data/runs/cpu_small_intact/artifact
-ROWS_ARG = $(if $(ROWS),'protocol.rows=$(ROWS)')
+ROWS_ARG = $(if $(ROWS),'protocol.rows=$(ROWS)') $(if $(BACKEND),predictor.backend=$(BACKEND))
 table1-network: $(STAMP)
 	$(VENV)/bin/retnav-navigate protocol=all predictor=network predictor.path=$(OS_ART) \
 		eye.seed=100 'eye.light.azimuth_deg=[45.0,55.0]' progress=false $(ROWS_ARG) \

@@ -18,14 +18,14 @@ import numpy as np
 from retnav.configs import entry_point
 from retnav.data.config import CollectApp, PrepareApp
 from retnav.eval.config import EvaluateApp
-from retnav.model.config import TrainApp
+from retnav.model.config import QuantizeApp, TrainApp
 from retnav.nav.config import CompareApp, NavigateApp
 from retnav.pipelines import report_prepare, run_collect, train_export_evaluate
 from retnav.runinfo import write_run_files
 from retnav.sim.config import RenderApp
 
-__all__ = ["collect_main", "compare_main", "evaluate_main", "prepare_main", "render_frame",
-           "render_main", "run_collect", "run_prepare", "train_main"]
+__all__ = ["collect_main", "compare_main", "evaluate_main", "prepare_main", "quantize_main",
+           "render_frame", "render_main", "run_collect", "run_prepare", "train_main"]
 log = logging.getLogger(__name__)
 
 
@@ -130,6 +130,22 @@ def evaluate_main(app: EvaluateApp) -> None:
 
     print(json.dumps(run_evaluate(app)))
 
+
+
+@entry_point("quantize")
+def quantize_main(app: QuantizeApp) -> None:
+    """``retnav-quantize artifact=A [cache_dir=C]``: add the int8 graph
+    (:mod:`retnav.model.quantize`) and print how far it reads from float32. It writes into
+    the artifact, whose sidecar records how the graph was made, so it has no output folder
+    of its own."""
+    from retnav.model.quantize import quantize_artifact
+
+    entry = quantize_artifact(app.artifact, app.cache_dir, n_calibration=app.n_calibration,
+                              n_check=app.n_check, seed=app.seed)
+    log.info("int8 vs float32 on %d samples: mean |d| difference %s mm, max %s mm",
+             entry["vs_float32"]["n_samples"], entry["vs_float32"]["mean_abs_mm"],
+             entry["vs_float32"]["max_abs_mm"])
+    print(json.dumps({"artifact": app.artifact, **entry}))
 
 
 @entry_point("compare")

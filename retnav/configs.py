@@ -26,7 +26,7 @@ from retnav import runinfo
 from retnav.data.config import CollectApp, DataConfig, PrepareApp
 from retnav.errors import ConfigError, RetnavError
 from retnav.eval.config import EvaluateApp
-from retnav.model.config import TrainApp
+from retnav.model.config import QuantizeApp, TrainApp
 from retnav.model.config import register_configs as register_model
 from retnav.nav import config as nav_config
 from retnav.sim.config import (
@@ -45,7 +45,8 @@ CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
 
 __all__ = [
     "CONFIG_DIR", "CollectApp", "EvaluateApp", "FlowConfig", "PrepareApp", "RenderApp",
-    "TipPlacement", "TrainApp", "WorldApp", "entry_point", "load", "register", "to_object",
+    "QuantizeApp", "TipPlacement", "TrainApp", "WorldApp", "entry_point", "load", "register",
+    "to_object",
 ]
 
 QUIET_FLAGS = ("-q", "--quiet")
@@ -66,6 +67,7 @@ def register() -> ConfigStore:
     cs.store(group="data", name="data_schema", node=DataConfig)
     cs.store(name="train_schema", node=TrainApp)
     cs.store(name="evaluate_schema", node=EvaluateApp)
+    cs.store(name="quantize_schema", node=QuantizeApp)
     nav_config.register_configs(cs)
     return cs
 

@@ -23,6 +23,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -85,6 +86,21 @@ def _model_config(variant: str, size: int, src_hw: tuple[int, int]) -> ModelConf
     return ModelConfig(fusion=variant, input_size=size)
 
 
+def _int8_predictor(folder: Path, cfg: ModelConfig) -> NetworkPredictor:
+    """The int8 graph of the artifact directory ``folder`` (``export_model``'s return),
+    calibrated on random probes: its timing does not depend on the weights or the ranges (an
+    untrained network's accuracy means nothing anyway)."""
+    from retnav.model.export import FILE_NAMES, input_names, probe_inputs
+    from retnav.model.quantize import INT8_FILE, quantize_onnx, record_int8
+
+    names = input_names(cfg)
+    feeds = [dict(zip(names, (t.numpy() for t in probe_inputs(cfg, 8, seed)), strict=True))
+             for seed in range(4)]
+    quantize_onnx(folder / FILE_NAMES["onnx"], folder / INT8_FILE, feeds)
+    record_int8(folder, {"calibration": "random probes (timing only)"})
+    return load_predictor(folder, backend="onnx_int8")
+
+
 def _calibrate(pred: NetworkPredictor, h: int, w: int) -> None:
     """What navigation hands over by calibration, at plausible places (the light pipe off
     the frame's right edge)."""
@@ -126,6 +142,8 @@ def run(small: bool = False) -> list[dict]:
                 for b in backends:
                     if b != "torch":
                         preds[b] = load_predictor(art, backend=b)
+                if fusion == "fovea_tip":  # the int8 graph (retnav-quantize) of the headline
+                    preds["onnx_int8"] = _int8_predictor(art, module.cfg)
             for b, pred in preds.items():
                 _calibrate(pred, h, w)
                 b1 = _median_s(lambda p=pred: p.predict(frame, one), 3 if small else 30)
@@ -146,6 +164,9 @@ def run(small: bool = False) -> list[dict]:
     row["geometry_batch_early_fusion_s"] = row[f"early_{headline}_geometry_batch_s"]
     row["batch1_late_fusion_ms"] = row[f"late_{headline}_batch1_ms"]
     row["geometry_batch_late_fusion_s"] = row[f"late_{headline}_geometry_batch_s"]
+    if "fovea_tip_onnx_int8_geometry_batch_s" in row:
+        row["batch1_int8_ms"] = row["fovea_tip_onnx_int8_batch1_ms"]
+        row["geometry_batch_int8_s"] = row["fovea_tip_onnx_int8_geometry_batch_s"]
     row["goal_batch1_ms"] = GOAL_BATCH1_MS
     row["goal_geometry_batch_s"] = GOAL_GEOMETRY_BATCH_S
     return [row]

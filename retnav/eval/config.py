@@ -8,8 +8,7 @@ from dataclasses import dataclass, field
 from retnav import validate as check
 from retnav.errors import ConfigError
 from retnav.eval.metrics import DEFAULT_EDGES_MM, check_edges
-
-BACKENDS = ("auto", "torchscript", "onnx")
+from retnav.model.config import BACKENDS
 
 
 @dataclass
@@ -28,9 +27,10 @@ class EvaluateApp:
         slant_within_mm: ``slant.csv`` (Z error by approach slant) uses |d| < this.
         write_sidecar: write ``val_error_table`` and ``sigma2_table`` (the variances the
             navigation's geometry fit reads) into the artifact's sidecar. null (default) =
-            true on the training cache, false on a foreign cache, so figures from another
-            cache never replace the training's validation variances unless asked.
-        backend: ``auto``, ``torchscript`` or ``onnx`` (see ``load_predictor``).
+            true on the training cache, false on a foreign cache or with the int8 backend, so
+            figures from another cache or graph never replace the training's validation
+            variances unless asked.
+        backend: ``auto``, ``torchscript``, ``onnx`` or ``onnx_int8`` (see ``load_predictor``).
         seed: subset seed.
         progress: show a progress bar.
     """

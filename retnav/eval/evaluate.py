@@ -418,7 +418,10 @@ def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
     cache = load_cache(cache_dir, image_size=predictor.input_size, bins=predictor.bins)
     digest = cache.manifest.get("digest")
     foreign = _is_foreign(app, meta, digest, data.get("cache_dir"))
-    write_sidecar = (not foreign) if app.write_sidecar is None else app.write_sidecar
+    # The sidecar's variances are the float32 graph's, which navigation's "auto" loads; an
+    # int8 evaluation writes them only when asked.
+    default_write = not foreign and app.backend != "onnx_int8"
+    write_sidecar = default_write if app.write_sidecar is None else app.write_sidecar
     files = write_run_files(out, app)
     note = None
     if foreign:

@@ -25,6 +25,9 @@ FUSIONS = ("early", "late", "fovea")
 MASKS = ("gaussian", "binary")
 SCHEDULES = ("cosine", "onecycle", "constant", "time_cosine")
 DECODES = ("expectation", "argmax")
+# How load_predictor runs an artifact (retnav.model.export): "onnx_int8" is the int8 graph
+# that retnav.model.quantize adds; "auto" never picks it.
+BACKENDS = ("auto", "torchscript", "onnx", "onnx_int8")
 PRECISIONS = (
     "auto", "32-true", "32", "16-mixed", "16", "bf16-mixed", "bf16", "64-true", "64",
     "transformer-engine", "16-true", "bf16-true",
@@ -451,4 +454,36 @@ class TrainApp:
             raise ConfigError("evaluate", self.evaluate,
                               "false, or export=true (the evaluation reads the artifact)")
         check.integer("eval_max_samples", self.eval_max_samples, lo=1)
+        return self
+
+
+@dataclass
+class QuantizeApp:
+    """Top-level config of ``retnav-quantize`` (``configs/quantize.yaml``): add the int8
+    graph of :func:`retnav.model.quantize.quantize_artifact` to an artifact.
+
+    Attributes:
+        artifact: the exported model's directory (it must hold ``model.onnx``).
+        cache_dir: the calibration cache; null = the training cache the sidecar names.
+        n_calibration: cache samples whose activation ranges set the int8 scales.
+        n_check: other cache samples on which int8 is compared with float32.
+        seed: the samples' draw.
+    """
+
+    artifact: str = "data/runs/train/artifact"
+    cache_dir: str | None = None
+    n_calibration: int = 512
+    n_check: int = 500
+    seed: int = 0
+
+    def validate(self) -> QuantizeApp:
+        """Check every field once, early; raises :class:`ConfigError`."""
+        if not self.artifact:
+            raise ConfigError("artifact", self.artifact, "the exported model's directory")
+        if self.cache_dir is not None and not os.path.isdir(str(self.cache_dir)):
+            raise ConfigError("cache_dir", self.cache_dir, "an existing cache folder, or null "
+                              "for the artifact's training cache")
+        check.integer("n_calibration", self.n_calibration, lo=1)
+        check.integer("n_check", self.n_check, lo=1)
+        check.integer("seed", self.seed, lo=0)
         return self

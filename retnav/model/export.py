@@ -44,7 +44,7 @@ from torch import Tensor, nn
 import retnav
 from retnav.data.bins import BinSpec
 from retnav.errors import ConfigError, DataError
-from retnav.model.config import ModelConfig
+from retnav.model.config import BACKENDS, ModelConfig
 from retnav.model.net import GoalNet, build_net
 from retnav.model.predictor import NetworkPredictor, Runner
 
@@ -52,6 +52,9 @@ SCHEMA = "retnav.model.artifact"
 SCHEMA_VERSION = 1
 SIDECAR_NAME = "retnav_model.json"
 FILE_NAMES = {"torchscript": "model.ts", "onnx": "model.onnx"}
+# What load_predictor can load: the exported formats and the int8 graph that
+# retnav.model.quantize adds afterwards.
+LOAD_FILE_NAMES = {**FILE_NAMES, "onnx_int8": "model.int8.onnx"}
 CHANNEL_ORDER = "RGB+goal"
 INPUT_NAMES = ("image", "goal_px")
 OUTPUT_NAMES = ("d_mm", "std_mm", "logits_x", "logits_y", "logits_z")
@@ -144,7 +147,9 @@ def input_names(cfg: ModelConfig) -> list[str]:
     return [*INPUT_NAMES, "light"] if cfg.light_cond else list(INPUT_NAMES)
 
 
-def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]:
+def probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]:
+    """Random graph inputs in :func:`input_names` order (n goals): the export's parity
+    probes, and timing-only calibration data."""
     gen = torch.Generator().manual_seed(seed)
     s = cfg.input_size
     if cfg.fusion == "fovea":
@@ -162,7 +167,8 @@ def _probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]
     return image, goals
 
 
-def _ort_session(path_or_bytes: str | bytes) -> Any:
+def ort_session(path_or_bytes: str | bytes) -> Any:
+    """An ONNX Runtime CPU session over a model file or its bytes, warnings silenced."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -280,7 +286,7 @@ def _write_graphs(graph: NavigationGraph, cfg: ModelConfig, tmp: Path,
     """Write the TorchScript (and ONNX) graph into ``tmp``, reload each and compare it with
     the PyTorch graph on random probes; returns the worst differences per format."""
     parity: dict[str, dict[str, float]] = {}
-    probes = [_probe_inputs(cfg, n, seed) for seed, n in ((0, 3), (1, 7))]
+    probes = [probe_inputs(cfg, n, seed) for seed, n in ((0, 3), (1, 7))]
     with torch.no_grad():
         refs = [tuple(o.numpy() for o in graph(*p)) for p in probes]
     with _quiet(), torch.no_grad():
@@ -304,7 +310,7 @@ def _write_graphs(graph: NavigationGraph, cfg: ModelConfig, tmp: Path,
             )
             onnx_path = tmp / FILE_NAMES["onnx"]
             onnx_path.write_bytes(buf.getvalue())
-            sess = _ort_session(str(onnx_path))
+            sess = ort_session(str(onnx_path))
             parity["onnx"] = _worst(
                 [_max_abs(tuple(sess.run(None, {k: v.numpy()
                                                 for k, v in zip(names, p, strict=True)})), r)
@@ -400,7 +406,7 @@ def _sidecar_path(path: str | os.PathLike) -> Path:
         return p / SIDECAR_NAME
     if p.suffix == ".json":
         return p
-    if p.name in FILE_NAMES.values():
+    if p.name in LOAD_FILE_NAMES.values():
         return p.parent / SIDECAR_NAME
     return p
 
@@ -475,7 +481,7 @@ def _has_onnxruntime() -> bool:
 
 
 def _onnx_runner(path: Path) -> Runner:
-    sess = _ort_session(str(path))
+    sess = ort_session(str(path))
 
     def run(image: np.ndarray, goal_px: np.ndarray, light: np.ndarray | None = None
             ) -> tuple[np.ndarray, ...]:
@@ -500,8 +506,10 @@ def load_predictor(path: str | os.PathLike, backend: str = "auto", device: str =
 
     Args:
         path: the artifact directory (or its sidecar or one of its model files).
-        backend: ``"torchscript"``, ``"onnx"`` or ``"auto"`` (ONNX Runtime on CPU when the
-            artifact has an ONNX file and onnxruntime is installed, else TorchScript).
+        backend: ``"torchscript"``, ``"onnx"``, ``"onnx_int8"`` (the int8 graph of
+            :func:`retnav.model.quantize.quantize_artifact`) or ``"auto"`` (float32 ONNX
+            Runtime on CPU when the artifact has an ONNX file and onnxruntime is installed,
+            else TorchScript; never the int8 graph).
         device: torch device of the TorchScript backend (``"cpu"``, ``"cuda"``).
         max_batch: the most goals per forward.
         verify: run a probe through the graph and check its logit counts and decoding
@@ -519,10 +527,13 @@ def load_predictor(path: str | os.PathLike, backend: str = "auto", device: str =
         # `retnav-bench infer`); on an accelerator, TorchScript runs on the device.
         use_onnx = "onnx" in files and str(device) == "cpu" and _has_onnxruntime()
         backend = "onnx" if use_onnx or "torchscript" not in files else "torchscript"
-    if backend not in FILE_NAMES:
-        raise ConfigError("backend", backend, "'auto', 'torchscript' or 'onnx'")
+    if backend not in LOAD_FILE_NAMES:
+        raise ConfigError("backend", backend, " or ".join(repr(b) for b in BACKENDS))
     if backend not in files:
-        raise DataError(f"{sc}: the artifact has no {backend} file (it has {sorted(files)})")
+        hint = (" (add one with `retnav-quantize artifact=...`)" if backend == "onnx_int8"
+                else "")
+        raise DataError(f"{sc}: the artifact has no {backend} file (it has {sorted(files)})"
+                        + hint)
     entry = files[backend]
     if not isinstance(entry, dict) or "path" not in entry or "sha256" not in entry:
         raise DataError(f"{sc}: files.{backend} must name a path and a sha256, got {entry!r}")
@@ -601,6 +612,13 @@ def update_sidecar(path: str | os.PathLike, *, val_error_table: Mapping[str, Any
         meta["sigma2_table"] = s2
     if evaluation is not None:
         meta["evaluation"] = _json_table("evaluation", evaluation)
+    return write_sidecar(sc, meta)
+
+
+def write_sidecar(sc: str | os.PathLike, meta: Mapping[str, Any]) -> Path:
+    """Write ``meta`` (a sidecar as :func:`read_sidecar` gave it, ``_sidecar_path`` removed)
+    to the sidecar file ``sc``, atomically (a temporary name, then a rename)."""
+    sc = Path(sc)
     tmp = sc.with_name(f".{sc.name}.tmp-{uuid.uuid4().hex[:8]}")
     tmp.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
     os.replace(tmp, sc)

@@ -15,6 +15,7 @@ from retnav.control.baselines import CONTROLLER_KINDS, OpenSkyConfig
 from retnav.control.costs import CostWeights
 from retnav.control.mpc import MPCConfig
 from retnav.errors import ConfigError
+from retnav.model.config import BACKENDS
 from retnav.sim.config import WorldApp
 from retnav.tracking.config import FlowConfig
 from retnav.validate import boolean, choice, decreasing, integer, interval, number, vector
@@ -59,7 +60,8 @@ class PredictorConfig:
         kind: ``network`` (an exported artifact at ``path``) or ``oracle`` (the world's truth
             plus a modelled error).
         path: the artifact directory (network).
-        backend: ``auto``, ``torchscript`` or ``onnx`` (network).
+        backend: ``auto``, ``torchscript``, ``onnx`` or ``onnx_int8`` (network; the int8
+            graph of ``retnav-quantize``).
         error_std_at_0_mm, error_std_per_mm: the oracle's per-axis noise std, growing
             linearly with the distance |d| (mm, mm/mm); the defaults sit near the paper's
             validation errors close to the retina.
@@ -91,8 +93,7 @@ class PredictorConfig:
         if self.kind == "network" and not self.path:
             raise ConfigError(f"{prefix}path", self.path,
                               "the exported model's directory (e.g. data/demo/run/artifact)")
-        if self.backend not in ("auto", "torchscript", "onnx"):
-            raise ConfigError(f"{prefix}backend", self.backend, "auto, torchscript or onnx")
+        choice(f"{prefix}backend", self.backend, BACKENDS)
         for name in ("error_std_at_0_mm", "error_std_per_mm"):
             v = getattr(self, name)
             if any(x < 0 for x in vector(f"{prefix}{name}", v, 3, " >= 0 (x, y, z)")):

@@ -72,3 +72,21 @@ def test_pipeline_hook_is_bounded_by_a_slow_loader() -> None:
     assert 0 < pps <= 20.0
     (row,) = bench_train.run(small=True, loader=[batch] * 10)
     assert _positive(row["pipeline_ratio"]) and row["batch_size"] == 2
+
+
+def test_infer_int8_predictor_runs_the_headline_fovea(tmp_path) -> None:
+    """The full benchmark's int8 column: the headline fovea exported, quantized on random
+    probes, recorded in its sidecar and loaded as ``onnx_int8``."""
+    import numpy as np
+
+    from retnav.model.export import export_model, read_sidecar
+    from retnav.model.module import RetNavModule
+
+    h, w = 120, 160
+    module = RetNavModule(infer._model_config("fovea_tip", 32, (h, w))).eval()
+    art = export_model(module, tmp_path / "a", cache_manifest_hash=None)
+    pred = infer._int8_predictor(art, module.cfg)
+    assert "onnx_int8" in read_sidecar(art)["files"]
+    infer._calibrate(pred, h, w)
+    d, sd = pred.predict(np.zeros((h, w, 3), np.uint8), np.array([[80.0, 60.0], [40.0, 30.0]]))
+    assert d.shape == sd.shape == (2, 3) and np.isfinite(d).all() and (sd > 0).all()

@@ -183,3 +183,31 @@ def test_the_recipes_precision_resolves_on_this_machine() -> None:
         tr = load("train", [f"+experiment={exp}"]).trainer
         assert tr.precision == "auto"
         assert tr.trainer_kwargs()["precision"] == expected
+
+
+@pytest.mark.parametrize("override, field", [
+    ("n_calibration=0", "n_calibration"), ("n_check=-1", "n_check"), ("seed=-2", "seed"),
+    ("cache_dir=/no/such/cache", "cache_dir"), ("artifact=''", "artifact"),
+])
+def test_quantize_config_composes_and_names_the_bad_field(override: str, field: str) -> None:
+    from retnav.configs import load
+    from retnav.model.config import QuantizeApp
+
+    ok = load("quantize", ["artifact=data/runs/x/artifact"])
+    assert isinstance(ok, QuantizeApp) and ok.n_calibration == 512 and ok.cache_dir is None
+    with pytest.raises(ConfigError, match=field):
+        load("quantize", [override])
+
+
+def test_every_backend_is_accepted_where_a_predictor_is_configured() -> None:
+    from retnav.configs import load
+    from retnav.model.config import BACKENDS
+
+    for b in BACKENDS:
+        assert load("evaluate", [f"backend={b}"]).backend == b
+        nav = load("navigate", ["predictor=network", "predictor.path=x", f"predictor.backend={b}"])
+        assert nav.predictor.backend == b
+    for cmd, key in (("evaluate", "backend"), ("navigate", "predictor.backend")):
+        extra = ["predictor=network", "predictor.path=x"] if cmd == "navigate" else []
+        with pytest.raises(ConfigError, match="onnx_int8"):
+            load(cmd, [*extra, f"{key}=int4"])

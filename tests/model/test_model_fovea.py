@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -499,6 +500,7 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
         pred.set_tip_px_source(lambda: np.array([300.0, 250.0]))
     d, _ = pred.predict(frame, np.array([[320.0, 240.0]]))
     assert d.shape == (1, 3) and np.isfinite(d).all()
+    _check_int8(s["artifact"], cache, light_cond)
     from retnav.nav.runner import run_protocol
 
     protocol = "open_sky_no_cc" if kind == "open_sky" else "intact_no_cc"
@@ -516,3 +518,53 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
     assert summary["config_file"] == "config.yaml"
     back = load_run_config(tmp_path / "nav" / "config.yaml", NavigateApp)
     assert back.predictor.path == str(s["artifact"]) and back.eye.kind == kind
+
+
+def _check_int8(artifact, cache, light_cond: bool) -> None:
+    """The int8 graph (retnav-quantize): recorded with its hash, never picked by "auto",
+    close to float32 on the cache, refused when corrupt; an int8 evaluation leaves the
+    sidecar's variances alone."""
+    from retnav.data.cache import load_cache
+    from retnav.eval.config import EvaluateApp
+    from retnav.eval.evaluate import run_evaluate
+    from retnav.model.export import load_predictor, read_sidecar
+    from retnav.model.quantize import INT8_FILE, quantize_artifact
+
+    art = Path(artifact).parent if Path(artifact).suffix == ".json" else Path(artifact)
+    with pytest.raises(DataError, match="retnav-quantize"):
+        load_predictor(art, backend="onnx_int8")
+    before = read_sidecar(art)
+    entry = quantize_artifact(art, str(cache), n_calibration=16, n_check=12)
+    after = read_sidecar(art)
+    for fmt in ("torchscript", "onnx"):  # the float32 files and their variances untouched
+        assert after["files"][fmt] == before["files"][fmt]
+    assert after["sigma2_table"] == before["sigma2_table"]
+    assert after["files"]["onnx_int8"]["path"] == INT8_FILE and after["quantization"] == entry
+    assert entry["vs_float32"]["n_samples"] == 12
+
+    c = load_cache(str(cache))
+    idx = np.arange(min(len(c), 24))
+    views = np.asarray(c.arrays["images"][idx])
+    goals = np.asarray(c.arrays["goal_px"][idx], np.float64)
+    angle = np.asarray(c.arrays["angle"][idx], np.float64)
+    light = np.asarray(c.arrays["light"][idx]) if light_cond else None
+    fp32 = load_predictor(art, backend="onnx")
+    auto = load_predictor(art)
+    q = load_predictor(art, backend="onnx_int8")
+    d32, _ = fp32.predict_resized(views, goals, angle, light)
+    da, _ = auto.predict_resized(views, goals, angle, light)
+    d8, _ = q.predict_resized(views, goals, angle, light)
+    np.testing.assert_array_equal(da, d32)  # "auto" is float32
+    # int8 moves each axis by a small part of the bins' range (~16 mm): within 0.5 mm
+    assert np.isfinite(d8).all() and np.abs(d8 - d32).max() < 0.5
+    assert np.abs(d8 - d32).max() > 0  # it is another graph
+
+    ev = EvaluateApp(artifact=str(art), backend="onnx_int8", max_samples=20,
+                     output_dir=str(art.parent / "eval_int8"), progress=False).validate()
+    text = (art / "retnav_model.json").read_text()
+    summary = run_evaluate(ev)
+    assert summary["sidecar_written"] is False and (art / "retnav_model.json").read_text() == text
+
+    (art / INT8_FILE).write_bytes((art / INT8_FILE).read_bytes()[:-16] + b"0" * 16)
+    with pytest.raises(DataError, match="SHA-256"):
+        load_predictor(art, backend="onnx_int8")
