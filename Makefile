@@ -29,9 +29,15 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(PY) -m retnav.demo
 
+# The suite is single-threaded (tests/conftest.py), so it runs on TEST_WORKERS processes, each
+# file on one of them (its module fixtures built once) but the files marked `spread`, test by
+# test; the console's real-time checks (marker `serial`) then run alone. Plain `pytest` runs
+# everything in one process.
+TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/lint-imports --no-cache
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup -m 'not slow and not serial'
+	$(PY) -m pytest -m 'serial and not slow'
 
 test-all: $(STAMP)
 	$(PY) -m pytest -m ''

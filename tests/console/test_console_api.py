@@ -21,6 +21,9 @@ from retnav.console.session import BUSY, ConsoleSession
 from retnav.data.mcap_io import verify_recording
 from retnav.errors import ConfigError
 
+# The console steps its world in real time: measured alone, not beside another worker.
+pytestmark = pytest.mark.serial
+
 GOAL = (335.0, 250.0)  # a goal pixel near the view's centre, on the retina
 
 

@@ -15,6 +15,9 @@ import numpy as np
 import pytest
 from consolehelpers import ConsoleProcess
 
+# The console steps its world in real time: measured alone, not beside another worker.
+pytestmark = pytest.mark.serial
+
 CHROMIUM = "/usr/bin/chromium"
 
 

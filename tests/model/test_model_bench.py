@@ -6,11 +6,14 @@ import json
 import math
 import time
 
+import pytest
 import torch
 
 from retnav.bench import infer
 from retnav.bench import train as bench_train
 from retnav.model.config import ModelConfig
+
+pytestmark = pytest.mark.spread  # function-scoped fixtures only: spread over the workers
 
 torch.set_num_threads(1)
 

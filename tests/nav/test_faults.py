@@ -10,6 +10,8 @@ from retnav.configs import load
 from retnav.nav.campaign import corrupt_artifact_refused
 from retnav.nav.runner import Navigator
 
+pytestmark = pytest.mark.spread  # function-scoped fixtures only: spread over the workers
+
 GOAL = np.array([320.0, 240.0])
 
 

@@ -14,6 +14,7 @@ from retnav.errors import ConfigError
 from retnav.nav.config import ALL_PROTOCOLS
 from retnav.nav.runner import Navigator, goal_grid, protocol_goals, run_protocol
 
+pytestmark = pytest.mark.spread  # function-scoped fixtures only: spread over the workers
 SUMMARY_KEYS = ("protocol", "n_goals", "reached", "landed", "hits", "mean_x_error_mm",
                 "mean_y_error_mm", "final_clearance_mean_mm", "final_clearance_min_mm",
                 "mean_time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "safe_limit_mN")
