@@ -42,6 +42,7 @@ import torch
 from torch import Tensor, nn
 
 import retnav
+from retnav.atomic import atomic_write_text
 from retnav.data.bins import BinSpec
 from retnav.errors import ConfigError, DataError
 from retnav.model.config import BACKENDS, ModelConfig
@@ -619,7 +620,10 @@ def write_sidecar(sc: str | os.PathLike, meta: Mapping[str, Any]) -> Path:
     """Write ``meta`` (a sidecar as :func:`read_sidecar` gave it, ``_sidecar_path`` removed)
     to the sidecar file ``sc``, atomically (a temporary name, then a rename)."""
     sc = Path(sc)
-    tmp = sc.with_name(f".{sc.name}.tmp-{uuid.uuid4().hex[:8]}")
-    tmp.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, sc)
+    try:
+        text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+    except ValueError as exc:  # NaN or inf somewhere in the tables
+        raise DataError(f"{sc}: refusing to write a sidecar with non-finite numbers ({exc})") \
+            from exc
+    atomic_write_text(sc, text)
     return sc

@@ -26,7 +26,9 @@ import numpy as np
 
 from retnav import validate as check
 from retnav.atomic import atomic_target
+from retnav.data.bins import BinSpec
 from retnav.data.cache import load_cache
+from retnav.data.config import input_spec
 from retnav.errors import ConfigError, DataError
 from retnav.model.export import (
     LOAD_FILE_NAMES,
@@ -117,7 +119,8 @@ def quantize_artifact(artifact: str | os.PathLike, cache_dir: str | None = None,
     Args:
         artifact: the artifact directory (or its sidecar); it must hold an ONNX file.
         cache_dir: the calibration cache; None = the training cache recorded in the
-            sidecar. Its input (fovea views or frames, size) must be the artifact's.
+            sidecar. Its input (kind, size, views, alignment) and bins must be the
+            artifact's, or it is refused.
         n_calibration: cache samples (random, seeded) whose activation ranges set the
             int8 scales.
         n_check: other cache samples on which the int8 d is compared with float32's.
@@ -145,18 +148,17 @@ def quantize_artifact(artifact: str | os.PathLike, cache_dir: str | None = None,
     if not cdir:
         raise ConfigError("cache_dir", cache_dir, "a training cache (the artifact's sidecar "
                           "names none)")
-    cache = load_cache(str(cdir))
     fovea = meta.get("fusion") == "fovea"
-    light = bool((meta.get("fovea") or {}).get("light_cond"))
-    shape = cache.arrays["images"].shape
-    want_k = len((meta.get("fovea") or {}).get("factors", [])) + len(
-        (meta.get("fovea") or {}).get("tip_factors", []))
+    fov = meta.get("fovea") or {}
+    light = bool(fov.get("light_cond"))
     size = int(meta["input_size"])
-    if (fovea and (len(shape) != 5 or shape[1] != want_k or shape[2] != size)) or (
-            not fovea and (len(shape) != 4 or shape[1] != size)):
-        raise DataError(f"{cdir}: cache images have shape {tuple(shape)}, which this "
-                        f"artifact's input ({meta.get('fusion')}, {size} px"
-                        + (f", {want_k} views" if fovea else "") + ") cannot take")
+    # The artifact's own input, views and bins: a cache that differs in any is refused, saying
+    # how, as training refuses it (calibrating on other views would go unnoticed: the parity
+    # check reads the same views).
+    want = input_spec("fovea" if fovea else "frame", size, fov.get("factors", []),
+                      fov.get("align", "none"), fov.get("tip_factors", []))
+    cache = load_cache(str(cdir), image_size=size, bins=BinSpec.from_dict(meta["bin_spec"]),
+                       input_spec=want)
     if light and "light" not in cache.arrays:
         raise DataError(f"{cdir}: the artifact is light-conditioned but the cache has no "
                         "light.npy")
@@ -168,10 +170,17 @@ def quantize_artifact(artifact: str | os.PathLike, cache_dir: str | None = None,
     n_cal = min(n_calibration, n - 1)
     cal, chk = np.sort(order[:n_cal]), np.sort(order[n_cal:n_cal + n_check])
     dst = sc.parent / INT8_FILE
-    quantize_onnx(src, dst, list(_feeds(cache.arrays, cal, fovea, light, CALIBRATION_BATCH)))
-
-    sessions = [ort_session(str(p)) for p in (src, dst)]
-    parity = _parity(*sessions, _feeds(cache.arrays, chk, fovea, light, 100))
+    # The new graph replaces the artifact's int8 file only once it reads finite d: a failure
+    # leaves the previous graph, and the sidecar's record of it, as they were.
+    with atomic_target(dst) as new:
+        quantize_onnx(src, new, list(_feeds(cache.arrays, cal, fovea, light,
+                                            CALIBRATION_BATCH)))
+        sessions = [ort_session(str(p)) for p in (src, new)]
+        parity = _parity(*sessions, _feeds(cache.arrays, chk, fovea, light, 100))
+        if not np.isfinite(parity["max_abs_mm"]).all():
+            raise DataError(f"{dst}: the int8 graph reads non-finite d on {cdir}'s samples "
+                            f"(max |d_int8 - d_float32| {parity['max_abs_mm']} mm); the "
+                            "artifact keeps its previous int8 graph, if any")
     entry = {"method": "onnxruntime static QDQ: Conv int8 (weights per channel, "
                        "activations uint8 per tensor, min/max), heads and decoding float32",
              "calibration_cache": str(cdir),

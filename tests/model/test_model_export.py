@@ -200,3 +200,15 @@ def test_export_refuses_bad_tables_and_foreign_directories(tmp_path) -> None:
         export_model(m, foreign, cache_manifest_hash=None, formats=("torchscript",))
     assert (foreign / "notes.txt").read_text() == "keep me"
     assert not list(tmp_path.glob(".*tmp-*"))
+
+
+def test_a_sidecar_with_non_finite_numbers_is_refused_and_nothing_written(tmp_path) -> None:
+    from retnav.model.export import write_sidecar
+
+    sc = tmp_path / SIDECAR_NAME
+    sc.write_text('{"ok": 1}\n')
+    with pytest.raises(DataError, match="non-finite"):
+        write_sidecar(sc, {"sigma2_table": {"z": [float("nan")]}})
+    assert sc.read_text() == '{"ok": 1}\n' and [p.name for p in tmp_path.iterdir()] == [sc.name]
+    write_sidecar(sc, {"ok": 2})
+    assert json.loads(sc.read_text()) == {"ok": 2}

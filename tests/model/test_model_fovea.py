@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -527,6 +528,7 @@ def _check_int8(artifact, cache, light_cond: bool) -> None:
     from retnav.data.cache import load_cache
     from retnav.eval.config import EvaluateApp
     from retnav.eval.evaluate import run_evaluate
+    from retnav.model import quantize
     from retnav.model.export import load_predictor, read_sidecar
     from retnav.model.quantize import INT8_FILE, quantize_artifact
 
@@ -564,6 +566,25 @@ def _check_int8(artifact, cache, light_cond: bool) -> None:
     text = (art / "retnav_model.json").read_text()
     summary = run_evaluate(ev)
     assert summary["sidecar_written"] is False and (art / "retnav_model.json").read_text() == text
+
+    # a cache with other views is refused; a graph that reads non-finite d replaces nothing
+    other = art.parent / "other_views_cache"
+    shutil.copytree(cache, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    manifest["input"]["factors"] = [*manifest["input"]["factors"], 16]
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match="input"):
+        quantize_artifact(art, str(other), n_calibration=4, n_check=4)
+    graph = (art / INT8_FILE).read_bytes()
+    nan = {"n_samples": 4, **{k: [math.nan] * 3 for k in ("mean_abs_mm", "p99_abs_mm",
+                                                           "max_abs_mm")}}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(quantize, "_parity", lambda *_: nan)
+        with pytest.raises(DataError, match="non-finite"):
+            quantize_artifact(art, str(cache), n_calibration=4, n_check=4)
+    assert (art / INT8_FILE).read_bytes() == graph
+    assert (art / "retnav_model.json").read_text() == text
+    assert not [p.name for p in art.iterdir() if p.name.startswith(".")]
 
     (art / INT8_FILE).write_bytes((art / INT8_FILE).read_bytes()[:-16] + b"0" * 16)
     with pytest.raises(DataError, match="SHA-256"):
