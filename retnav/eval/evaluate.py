@@ -450,9 +450,8 @@ def run_evaluate(app: EvaluateApp) -> dict[str, Any]:
     write_report(out / "report.md", tables, groups, kind, info, png, slant, app.slant_within_mm)
     ref = "val" if "val" in tables else next(iter(tables))
     if write_sidecar:
-        if app.backend == "onnx_int8":
-            log.warning("%s: writing the int8 graph's variances into the sidecar, which "
-                        "navigation's float32 graph reads too (write_sidecar=true)", app.artifact)
+        if app.backend == "onnx_int8":  # navigation's float32 graph reads them too
+            log.warning("%s: writing the int8 graph's variances into the sidecar", app.artifact)
         update_sidecar(app.artifact, val_error_table={"split": ref, **tables[ref]},
                        sigma2_table=sigma2_table(tables[ref]),
                        evaluation={"output_dir": str(out), "splits": list(tables),
