@@ -11,7 +11,7 @@ here: 0.24-0.36 s). The heads and the decoding stay float32.
 graph against the float32 one on cache samples it did not calibrate on, and records the file
 (path, SHA-256) and those differences in the sidecar. ``load_predictor(backend="onnx_int8")``
 then loads it; nothing picks it by default, since the sidecar's validation variances belong to
-the float32 graph (``docs/perception.md``, "The int8 geometry batch").
+the float32 graph (``docs/perception.md``, "The int8 graph").
 """
 
 from __future__ import annotations
