@@ -169,11 +169,15 @@ def probe_inputs(cfg: ModelConfig, n: int, seed: int = 0) -> tuple[Tensor, ...]:
 
 
 def ort_session(path_or_bytes: str | bytes) -> Any:
-    """An ONNX Runtime CPU session over a model file or its bytes, warnings silenced."""
+    """An ONNX Runtime CPU session over a model file or its bytes, warnings silenced, on as
+    many threads as torch uses (``OMP_NUM_THREADS`` or ``torch.set_num_threads``): ONNX
+    Runtime's own default takes every core, which oversubscribes parallel runs."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
+    opts.intra_op_num_threads = torch.get_num_threads()
+    opts.inter_op_num_threads = 1
     return ort.InferenceSession(path_or_bytes, sess_options=opts,
                                 providers=["CPUExecutionProvider"])
 

@@ -212,3 +212,19 @@ def test_a_sidecar_with_non_finite_numbers_is_refused_and_nothing_written(tmp_pa
     assert sc.read_text() == '{"ok": 1}\n' and [p.name for p in tmp_path.iterdir()] == [sc.name]
     write_sidecar(sc, {"ok": 2})
     assert json.loads(sc.read_text()) == {"ok": 2}
+
+
+def test_onnx_sessions_run_on_torchs_thread_count(tmp_path):
+    # ONNX Runtime's default takes every core, whatever OMP_NUM_THREADS says: two runs side
+    # by side (the test workers, two navigation rows) would each spin a pool per session.
+    from retnav.model.export import ort_session
+
+    path = tmp_path / "id.onnx"
+    torch.onnx.export(torch.nn.Identity(), (torch.zeros(1, 3),), str(path), dynamo=False)
+    before = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            assert ort_session(str(path)).get_session_options().intra_op_num_threads == n
+    finally:
+        torch.set_num_threads(before)
