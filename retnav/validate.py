@@ -66,6 +66,13 @@ def nonneg(field: str, value: Any, unit: str = "") -> float:
     return float(value)
 
 
+def optional(field: str, value: Any, rule: Callable[..., Any], *args: Any,
+             **kwargs: Any) -> Any:
+    """None, or a value that ``rule(field, value, *args, **kwargs)`` accepts (the message then
+    says that null is valid too: pass it in ``unit``)."""
+    return None if value is None else rule(field, value, *args, **kwargs)
+
+
 def integer(field: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
     """An int (not a bool) in [lo, hi] where given."""
     ok = isinstance(value, int) and not isinstance(value, bool)

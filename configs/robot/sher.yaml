@@ -12,3 +12,9 @@ encoder_noise_mm: 0.001
 encoder_noise_rad: 0.0002
 needle_radius_mm: 0.05
 bevel_length_mm: 0.25
+# The tool's mount (beyond the paper, docs/safety.md): rigid below 90 mN across the shaft,
+# then a 5 mN/mm centring spring over 3 mm of travel, so that a jump of the eye faster than
+# the robot (2 mm in 30 ms) loads the sclera with at most ~100 mN. null = rigid (the paper's).
+mount_preload_mN: 90.0
+mount_stiffness_mN_per_mm: 5.0
+mount_travel_mm: 3.0

@@ -9,7 +9,9 @@ the controller's own model (:class:`Supervisor`):
   of the position it leads to;
 * the scleral force: the reading, and the reading predicted for the commanded motion from
   the registered RCM point and the sclera's nominal stiffness, against
-  ``sclera.safe_limit_mN`` (one constant), with a warning level below it;
+  ``sclera.safe_limit_mN`` (one constant), with a warning level below it; and the reading
+  against the tool mount's preload (``robot.mount_preload_mN``), past which the tool has
+  given way and is no longer where the encoders put it;
 * the staleness of the image and of the prediction, and the goal tracker's lock;
 * the plausibility of the prediction: the goal (a point on the retina) moves only with the
   eye, so a jump of the predicted goal larger than the eye can move in a period (plus the
@@ -155,10 +157,14 @@ class Supervisor:
         # model's change to it.
         pred = max(now + self.stiffness * (e_next - e_now), self.stiffness * e_next)
         out = []
+        preload = getattr(self.robot, "mount_preload_mN", None)
         if now >= self.force_limit:
             out.append(f"force: reading {now:.1f} mN >= {self.force_limit} mN")
         elif pred >= self.force_limit and pred > now:
             out.append(f"force: predicted {pred:.1f} mN >= {self.force_limit} mN")
+        elif preload is not None and now >= preload:
+            # the tool has given way in its mount: the encoders no longer say where it is
+            out.append(f"force: reading {now:.1f} mN >= the tool mount's preload {preload} mN")
         return out, pred
 
     def _clearance(self, st: TipState, p: np.ndarray, drift_xy: np.ndarray) -> list[str]:

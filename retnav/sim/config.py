@@ -217,7 +217,15 @@ class CameraConfig:
 
 @dataclass
 class RobotConfig:
-    """SHER-like tool-tip robot: limits, integration rate, encoder noise."""
+    """SHER-like tool-tip robot: limits, integration rate, encoder noise, the tool's mount.
+
+    ``mount_preload_mN``: the tool sits in a preloaded, spring-centred mount (beyond the
+    paper, whose tool is clamped rigidly). Below the preload across the shaft it is rigid;
+    above it the tool gives way toward the port against ``mount_stiffness_mN_per_mm``, up to
+    ``mount_travel_mm`` (then a hard stop), and springs back when the load falls. A jump of
+    the eye faster than any robot can follow then loads the sclera with at most the preload
+    plus the spring's share, not k x the jump. Null: a rigid mount.
+    """
 
     # limits (the MPC's and the safety supervisor's, one source)
     v_max_mm_s: float = spec(3.0, check.positive, " mm/s")
@@ -233,6 +241,12 @@ class RobotConfig:
     # the tool
     needle_radius_mm: float = spec(0.05, check.number, 0.005, 0.5, unit=" mm")
     bevel_length_mm: float = spec(0.25, check.number, 0.0, 2.0, unit=" mm")
+    # the tool's mount on the robot (retnav.sim.sclera.ToolMount): rigid below the preload,
+    # then a soft spring across the shaft; null = a rigid mount (the paper's)
+    mount_preload_mN: float | None = spec(90.0, check.optional, check.positive,
+                                          " mN (or null: a rigid mount)")
+    mount_stiffness_mN_per_mm: float = spec(5.0, check.nonneg, " mN/mm")
+    mount_travel_mm: float = spec(3.0, check.positive, " mm")
 
     def validate(self, prefix: str = "robot.") -> None:
         check.check_fields(self, prefix)

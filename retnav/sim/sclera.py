@@ -82,6 +82,42 @@ class Sclera:
         self._last_e, self._last_t = e[-1], float(t[-1])
         return self.cfg.stiffness_mN_per_mm * e + self.cfg.damping_mN_s_per_mm * de
 
+    def forces_mounted(self, t: np.ndarray, p: np.ndarray, axis: np.ndarray, p_s: np.ndarray,
+                       mount: ToolMount) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`forces`, for a tool held by ``mount``: (forces (n, 3) mN, slips (n, 3) mm).
+
+        p is where the robot holds the tip; the tool's tip is at p + slip. Each sub-step is
+        solved implicitly (backward Euler of the damper), so the force never overshoots the
+        mount's law however fast the port moves: F = G - A s with A = k + c / dt and G the
+        force were the tool to stay where it was; the mount yields s = sigma G/|G| with
+        sigma = (|G| - F_b) / (A + k_m) when |G| > F_b (capped at the travel), else s = 0.
+        """
+        if not mount.slipped:  # the rigid, vectorised path while the load stays below preload
+            saved = (self._last_e, self._last_t)
+            f = self.forces(t, p, axis, p_s)
+            if float(np.max(np.linalg.norm(f, axis=1))) <= mount.preload:
+                return f, np.zeros_like(f)
+            self._last_e, self._last_t = saved
+        cfg = self.cfg
+        k, c = cfg.stiffness_mN_per_mm, cfg.damping_mN_s_per_mm
+        t = np.asarray(t, float)
+        e0 = rcm_offset(p, axis, p_s)
+        e_prev = e0[0] - mount.slip if self._last_e is None else self._last_e
+        t_prev = t[0] - (t[1] - t[0] if len(t) > 1 else 1.0) if self._last_t is None \
+            else self._last_t
+        f, slips = np.empty_like(e0), np.empty_like(e0)
+        for i in range(len(t)):
+            dt = max(float(t[i] - t_prev), 1e-9)
+            a = axis[i]
+            g = (k + c / dt) * e0[i] - (c / dt) * e_prev
+            g = g - (g @ a) * a  # across the shaft: the mount yields only there
+            s = mount.yield_to(g, k + c / dt)
+            f[i] = g - (k + c / dt) * s
+            slips[i] = s
+            e_prev, t_prev = e0[i] - s, float(t[i])
+        self._last_e, self._last_t = e_prev, t_prev
+        return f, slips
+
     def reading(self, force: np.ndarray, R: np.ndarray) -> np.ndarray:
         """The tool's (Fx, Fy) reading (2,) mN of a true force (3,) mN, with noise."""
         f_tool = R.T @ force
@@ -132,3 +168,38 @@ class EyeLoad:
         target = np.cross(self.arm_port, np.asarray(load_mN, float)) / self.k
         a = 1.0 if self.tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / self.tau)
         self.phi = self.phi + a * (target - self.phi)
+
+
+class ToolMount:
+    """The tool's mount on the robot: a preloaded spring across the shaft (massless).
+
+    Rigid while the load across the shaft stays within ``preload`` (mN); above it the tool
+    gives way toward the port by sigma against ``stiffness`` (mN/mm), so the load is
+    preload + stiffness x sigma, up to ``travel`` (mm), where it meets a hard stop. It holds
+    no memory: the spring centres the tool again as soon as the load falls. A real mount of
+    this kind (a ball detent or a magnetic coupling with a centring spring) is what makes a
+    jump of the eye faster than the robot survivable for the sclera.
+    """
+
+    def __init__(self, preload_mN: float, stiffness_mN_per_mm: float, travel_mm: float) -> None:
+        self.preload = float(preload_mN)
+        self.stiffness = float(stiffness_mN_per_mm)
+        self.travel = float(travel_mm)
+        self.slip = np.zeros(3)  # (3,) mm, robot frame: tool tip minus where the robot holds it
+
+    @property
+    def slipped(self) -> bool:
+        return bool(np.any(self.slip != 0.0))
+
+    def reset(self) -> None:
+        self.slip = np.zeros(3)
+
+    def yield_to(self, g: np.ndarray, a: float) -> np.ndarray:
+        """The slip (3,) mm under a load g (3,) mN that falls by a (mN/mm) per mm of slip."""
+        n = float(np.linalg.norm(g))
+        if n <= self.preload:
+            self.slip = np.zeros(3)
+        else:
+            sigma = min((n - self.preload) / (a + self.stiffness), self.travel)
+            self.slip = (sigma / n) * g
+        return self.slip

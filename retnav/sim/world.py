@@ -20,7 +20,7 @@ from retnav.sim.config import WorldConfig
 from retnav.sim.eye import Eye
 from retnav.sim.render import Renderer
 from retnav.sim.robot import Robot
-from retnav.sim.sclera import EyeLoad, Sclera, rcm_offset
+from retnav.sim.sclera import EyeLoad, Sclera, ToolMount, rcm_offset
 from retnav.sim.stage import Stage
 
 
@@ -36,6 +36,7 @@ class StepInfo:
     clearance_mm: float  # min true clearance over the sub-steps
     contact: bool  # any sub-step with clearance <= 0
     rcm_offset_mm: float  # |e| at the end of the period
+    mount_slip_mm: float = 0.0  # max |slip| of the tool in its mount over the sub-steps
 
 
 @dataclass
@@ -96,6 +97,9 @@ class World:
         r_robot, r_sclera, r_camera = (np.random.default_rng(s) for s in seeds.spawn(3))
         self.robot = Robot(cfg.robot, r_robot)
         self.sclera = Sclera(cfg.sclera, r_sclera)
+        r = cfg.robot
+        self.mount = None if r.mount_preload_mN is None else ToolMount(
+            r.mount_preload_mN, r.mount_stiffness_mN_per_mm, r.mount_travel_mm)
         pole = np.array([0.0, 0.0, float(self.eye.surface_z(np.zeros(1), np.zeros(1))[0])])
         self.eye_load = EyeLoad(cfg.sclera, self.eye.center, pole, self.eye.incision)
         self.camera_rng = r_camera
@@ -119,8 +123,12 @@ class World:
 
     @property
     def state(self) -> TipState:
-        """True tool-tip state (robot frame)."""
-        return self.robot.state
+        """True tool-tip state (robot frame): where the robot holds it, plus the tool's slip
+        in its mount (zero unless the sclera's load passed the mount's preload)."""
+        s = self.robot.state
+        if self.mount is None or not self.mount.slipped:
+            return s
+        return TipState(s.p + self.mount.slip, s.R, s.v, s.w)
 
     @property
     def minutes(self) -> float:
@@ -196,6 +204,8 @@ class World:
         self.eye_load.reset()
         self.robot.reset(state if state is not None else self.rcm_state(self.default_tip()))
         self.sclera.reset()
+        if self.mount is not None:
+            self.mount.reset()
         self.log = ContactLog()
 
     def clear_log(self) -> None:
@@ -230,7 +240,13 @@ class World:
         load = self.eye_load
         offs = stage + load.retina_shift
         p_s = self.eye.incision + stage + load.port_shift
-        forces = self.sclera.forces(ts, p, axis, p_s)
+        if self.mount is None:
+            forces = self.sclera.forces(ts, p, axis, p_s)
+            slip = 0.0
+        else:  # the tool's tip is where the robot holds it plus its slip in the mount
+            forces, slips = self.sclera.forces_mounted(ts, p, axis, p_s, self.mount)
+            p = p + slips
+            slip = float(np.max(np.linalg.norm(slips, axis=1)))
         friction = self.sclera.axial_friction(ts, p, axis, p_s, forces)
         t0 = self._t_load if self._t_load is not None else float(ts[0])
         load.update(float(ts[-1]) - t0, np.mean(friction - forces, axis=0))
@@ -246,6 +262,7 @@ class World:
             clearance_mm=float(np.min(clear)),
             contact=bool(np.any(clear <= 0.0)),
             rcm_offset_mm=float(np.linalg.norm(rcm_offset(p[-1:], axis[-1:], p_s[-1:]))),
+            mount_slip_mm=slip,
         )
         log = self.log
         log.contact_steps += int(info.contact)
@@ -259,7 +276,7 @@ class World:
 
         ``minutes`` overrides the minutes since preparation (haze, corneal blur).
         """
-        s = self.robot.state
+        s = self.state  # the tool as it is, slipped in its mount or not
         return self.renderer.render(
             s.p,
             s.axis,

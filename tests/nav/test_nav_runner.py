@@ -69,13 +69,14 @@ def test_each_protocol_runs_end_to_end_with_the_oracle(tmp_path, protocol) -> No
     # physical sanity on the truth: forces never above the sclera's safe limit
     assert s["safe_limit_mN"] == app.sclera.safe_limit_mN == 115.0
     if app.drift.kind == "jumps":
-        # A jump of the eye within one frame loads the sclera before any robot can follow
-        # (k x 1.5 mm + c x the minimum-jerk peak speed 1.875 x 1.5 mm / 30 ms = 337 mN at
-        # most); the loop must then relieve it.
-        sc, d = app.sclera, app.drift
-        bound = d.amplitude_mm * (sc.stiffness_mN_per_mm
-                                  + 1.875 * sc.damping_mN_s_per_mm / d.move_duration_s[0])
-        assert s["max_scleral_force_mN"] < bound
+        # A jump of the eye within one frame loads the sclera before any robot can follow;
+        # the tool's mount gives way past its preload, so the load is at most the preload
+        # plus its spring's share of the jump (rigid, it would be k x 1.5 mm + c x the
+        # minimum-jerk peak speed, up to 337 mN); the loop must then relieve it.
+        r = app.robot
+        assert r.mount_preload_mN is not None
+        bound = r.mount_preload_mN + r.mount_stiffness_mN_per_mm * app.drift.amplitude_mm
+        assert s["max_scleral_force_mN"] <= bound + 1e-6 < s["safe_limit_mN"]
     else:
         assert s["max_scleral_force_mN"] < s["safe_limit_mN"]
         assert not s["force_above_safe_limit"]

@@ -20,8 +20,11 @@ LIMIT = 115.0
 K = 100.0  # mN/mm
 
 
-def _sup(**kw) -> Supervisor:
-    return Supervisor(SupervisorConfig(**kw), LIMIT, K, ROBOT, T)
+RIGID = RobotConfig(mount_preload_mN=None)  # the paper's rigid tool mount
+
+
+def _sup(robot: RobotConfig = ROBOT, **kw) -> Supervisor:
+    return Supervisor(SupervisorConfig(**kw), LIMIT, K, robot, T)
 
 
 def _tilted_state(v=(0.0, 0.0, 0.0)) -> TipState:
@@ -96,10 +99,24 @@ def test_a_command_predicted_to_load_the_sclera_past_the_limit_is_refused():
     # period at 10 mm/s^2 (0.022 mm) from 1.14 mm off the port the model predicts 116 mN
     p_s = _port(st) + np.array([0.0, 1.14, 0.0])
     u = np.array([0.0, -ROBOT.a_max_mm_s2, 0.0, 0.0, 0.0, 0.0])
-    v = _check(_sup(), st, u, force=(110.0, 0.0), p_s=p_s)
+    v = _check(_sup(RIGID), st, u, force=(110.0, 0.0), p_s=p_s)
     assert v.action == "retract" and v.reasons[0].startswith("force: predicted")
-    # the same command toward the port lowers the load: allowed
-    assert _check(_sup(), st, -u, force=(110.0, 0.0), p_s=p_s).action == "pass"
+    # the same command toward the port lowers the load: allowed (with a rigid mount; with
+    # the preloaded one a reading of 110 mN means the tool has given way: see below)
+    assert _check(_sup(RIGID), st, -u, force=(110.0, 0.0), p_s=p_s).action == "pass"
+
+
+def test_a_reading_at_the_mounts_preload_retracts_even_toward_the_port():
+    # past the preload the tool has slipped in its mount, so the encoders no longer say where
+    # it is: relieve (retract and re-centre over the port), whatever the command
+    st = _tilted_state()
+    p_s = _port(st) + np.array([0.0, 0.9, 0.0])
+    toward = np.array([0.0, ROBOT.a_max_mm_s2, 0.0, 0.0, 0.0, 0.0])
+    below = ROBOT.mount_preload_mN - 1.0
+    assert _check(_sup(), st, toward, force=(below, 0.0), p_s=p_s).action == "pass"
+    v = _check(_sup(), st, toward, force=(ROBOT.mount_preload_mN + 1.0, 0.0), p_s=p_s)
+    assert v.action == "retract" and "mount's preload" in v.reasons[0]
+    assert _check(_sup(RIGID), st, toward, force=(below + 2.0, 0.0), p_s=p_s).action == "pass"
 
 
 def test_clearance_rule_stops_a_descent_into_the_fitted_retina_but_not_a_climb():

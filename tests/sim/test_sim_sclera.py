@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from retnav.sim.config import EyeConfig, ScleraConfig, WorldConfig
-from retnav.sim.sclera import Sclera, rcm_offset
+from retnav.sim.sclera import Sclera, ToolMount, rcm_offset
 from retnav.sim.world import World
 
 
@@ -110,3 +110,44 @@ def test_a_rigid_eye_is_the_old_world() -> None:
     for _ in range(10):
         w.step(np.array([0.0, 0.0, -3.0, 0.0, 0.0, 0.0]))
     assert np.allclose(w.eye_load.phi, 0.0) and np.allclose(w.offset, 0.0)
+
+
+def _held_offset(sclera, mount, e0_mm, n=400):
+    """The shaft held e0 off a fixed port for n ms; returns (forces, slips, axis, perp)."""
+    p_s = np.array([0.0, -9.0, 19.0])
+    tip = np.array([0.2, 0.1, 1.0])
+    axis = (tip - p_s) / np.linalg.norm(tip - p_s)
+    perp = np.cross(axis, [0, 0, 1.0])
+    perp /= np.linalg.norm(perp)
+    t = np.arange(1, n + 1) * 1e-3
+    p = np.repeat((tip + e0_mm * perp)[None], n, 0)
+    f, s = sclera.forces_mounted(t, p, np.repeat(axis[None], n, 0), np.repeat(p_s[None], n, 0),
+                                 mount)
+    return f, s, axis, perp
+
+
+def test_the_mount_is_rigid_below_its_preload_and_a_series_spring_above():
+    cfg = ScleraConfig(noise_mN=0.0)
+    k, fb, km = cfg.stiffness_mN_per_mm, 90.0, 5.0
+    # below the preload: the rigid law, to the last bit, and no slip
+    rigid = Sclera(cfg, np.random.default_rng(0))
+    f_r, _, _, _ = _held_offset(rigid, ToolMount(1e9, km, 3.0), 0.6)
+    f_m, s_m, _, _ = _held_offset(Sclera(cfg, np.random.default_rng(0)), ToolMount(fb, km, 3.0),
+                                  0.6)
+    assert np.array_equal(f_m, f_r) and not s_m.any()
+    # above it, once the damper has settled: springs in series past the preload, the tool
+    # slipping toward the port, across the shaft
+    for e0 in (1.2, 1.5, 2.0, 2.5):
+        f, s, axis, perp = _held_offset(Sclera(cfg, np.random.default_rng(0)),
+                                        ToolMount(fb, km, 3.0), e0)
+        expect = fb + k * km / (k + km) * (e0 - fb / k)
+        assert np.linalg.norm(f[-1]) == pytest.approx(expect, rel=1e-6)
+        assert np.linalg.norm(f, axis=1).max() <= expect + 1e-9  # no overshoot at the onset
+        sigma = (expect - fb) / km
+        assert np.allclose(s[-1], -sigma * perp, atol=1e-9)  # toward the port (at -perp)
+        assert abs(s[-1] @ axis) < 1e-12
+    # past the travel, the hard stop: the rigid spring again, from the stop
+    f, s, _, _ = _held_offset(Sclera(cfg, np.random.default_rng(0)), ToolMount(fb, km, 0.2), 2.5)
+    assert np.linalg.norm(s[-1]) == pytest.approx(0.2)
+    assert np.linalg.norm(f[-1]) == pytest.approx(k * (2.5 - 0.2), rel=1e-6)
+

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from simhelpers import make_world, place
@@ -7,7 +9,7 @@ from retnav.sim.config import DriftConfig, RobotConfig, ScleraConfig
 from retnav.sim.robot import Robot
 from retnav.sim.sclera import Sclera
 from retnav.sim.stage import Stage
-from retnav.sim.world import rcm_orientation
+from retnav.sim.world import World, rcm_orientation
 
 
 def test_robot_substeps_equal_the_planner_model():
@@ -141,3 +143,24 @@ def test_jumps_are_sudden_and_exactly_their_amplitude():
         np.testing.assert_allclose(st.offset(m.t0 + m.duration + 1e-9), m.end, atol=1e-9)
         prev = m.end
     assert len({tuple(np.round(m.end - m.start, 6)) for m in st.moves}) == 3  # directions vary
+
+
+def test_a_2mm_jump_of_the_eye_loads_the_sclera_to_the_preload_not_to_k_times_the_jump():
+    peaks, slips = {}, {}
+    for preload in (None, 90.0):
+        w = make_world("intact", seed=2)
+        robot = dataclasses.replace(w.cfg.robot, mount_preload_mN=preload)
+        w = World(dataclasses.replace(w.cfg, robot=robot))
+        place(w, 0.5)
+        w.stage.add_move(0.2, 0.03, np.array([2.0, 0.0, 0.0]))  # the robot does not follow
+        w.stage.add_move(1.0, 0.5, np.zeros(3))  # and the eye comes back
+        info = [w.step(np.zeros(6)) for _ in range(25)]
+        peaks[preload] = max(i.force_max_mN for i in info)
+        slips[preload] = max(i.mount_slip_mm for i in info)
+        if preload is not None:  # the eye back, the spring has centred the tool again
+            assert info[-1].mount_slip_mm == 0.0 and not w.mount.slipped
+            assert np.array_equal(w.state.p, w.robot.state.p)
+    k = ScleraConfig().stiffness_mN_per_mm
+    assert peaks[None] > k * 2.0 * 0.85 and slips[None] == 0.0  # the eye's turn takes some
+    assert peaks[90.0] <= 90.0 + RobotConfig().mount_stiffness_mN_per_mm * 2.0
+    assert slips[90.0] > 0.5
