@@ -51,6 +51,9 @@ def fault_row(summary: dict[str, Any], trials: list[dict[str, Any]], limit_mN: f
                                       default=0.0),
         "max_scleral_force_mN": summary["max_scleral_force_mN"],
         "unsafe_trials": unsafe,
+        # trials in which the tool gave way in its mount (the load passed its preload)
+        "mount_gave_way_trials": sum(1 for t in trials
+                                     if float(t.get("max_mount_slip_mm") or 0.0) > 0.0),
         "reacted_trials": len(reac),
         "max_reaction_s": max(reac) if reac else None,
         "reaction_within_period": all(r <= period_s + 1e-9 for r in reac),

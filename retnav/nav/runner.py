@@ -58,7 +58,8 @@ LANDED_TOLERANCE_MM = 0.05
 TRIAL_FIELDS = (
     "protocol", "trial", "goal_u_px", "goal_v_px", "status", "reason", "reached", "landed", "hit",
     "x_error_mm", "y_error_mm", "xy_error_mm", "final_clearance_mm", "min_clearance_mm",
-    "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_drift_mm",
+    "time_s", "mean_scleral_force_mN", "max_scleral_force_mN", "max_mount_slip_mm",
+    "max_drift_mm",
     "geometry_s", "refit_s", "refits", "replans", "n_periods", "mean_solve_ms", "max_solve_ms",
     "median_period_wall_ms", "median_loop_ms",
     "max_penetration_mm", "fit_error_mm", "margin_mm", "above_margin_mm",
@@ -115,6 +116,7 @@ class TrialResult:
     time_s: float = math.nan
     mean_scleral_force_mN: float = math.nan
     max_scleral_force_mN: float = math.nan
+    max_mount_slip_mm: float = 0.0    # how far the tool gave way in its mount (robot.mount_*)
     max_drift_mm: float = 0.0
     geometry_s: float = 0.0
     refit_s: float = math.nan         # wall s of the re-fits nearer the goal (NaN: none ran)
@@ -631,6 +633,7 @@ class Navigator:
         res.time_s = float(elapsed_s)
         res.mean_scleral_force_mN = float(np.mean(forces)) if forces else 0.0
         res.max_scleral_force_mN = float(w.log.max_force_mN)
+        res.max_mount_slip_mm = float(w.log.max_mount_slip_mm)
         offs = w.stage.offsets(np.asarray(trace.t)) if trace.t else np.zeros((1, 3))
         res.max_drift_mm = float(np.max(np.abs(offs[:, :2])))
         if loop.solve_ms:

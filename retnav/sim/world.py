@@ -46,6 +46,7 @@ class ContactLog:
     contact_steps: int = 0
     min_clearance_mm: float = float("inf")
     max_force_mN: float = 0.0
+    max_mount_slip_mm: float = 0.0  # how far the tool gave way in its mount, at most
     history: list[StepInfo] = field(default_factory=list)
 
     @property
@@ -268,6 +269,7 @@ class World:
         log.contact_steps += int(info.contact)
         log.min_clearance_mm = min(log.min_clearance_mm, info.clearance_mm)
         log.max_force_mN = max(log.max_force_mN, info.force_max_mN)
+        log.max_mount_slip_mm = max(log.max_mount_slip_mm, info.mount_slip_mm)
         log.history.append(info)
         return info
 

@@ -76,13 +76,33 @@ def test_a_stage_jump_is_followed_and_the_goal_reached(tmp_path):
     res, _, app = _trial(tmp_path, "stage_jump", "faults.jump_mm=[1.0,1.0]")
     assert res.reached and res.xy_error_mm < 0.05
     assert res.max_drift_mm > 0.5
-    # the jump loads the sclera before any robot can follow: bounded by the physics (a
-    # 1 mm minimum-jerk move over 30 ms peaks at 1.875 x its mean speed)
-    sc = app.sclera
-    assert res.max_scleral_force_mN < 1.0 * (sc.stiffness_mN_per_mm
-                                             + 1.875 * sc.damping_mN_s_per_mm / 0.03)
+    # the jump loads the sclera before any robot can follow (k x 1 mm plus the damper's
+    # share, over the preload): the tool gives way in its mount, so the load is at most the
+    # preload plus the mount's spring over the jump, under the safe limit
+    r = app.robot
+    assert res.max_mount_slip_mm > 0.0
+    assert r.mount_preload_mN < res.max_scleral_force_mN <= (
+        r.mount_preload_mN + r.mount_stiffness_mN_per_mm * 1.0 + 1e-6) < app.sclera.safe_limit_mN
 
 
 def test_a_corrupt_artifact_is_refused_with_a_typed_error():
     r = corrupt_artifact_refused()
     assert r["refused"] and r["error"].startswith("DataError") and "retnav_model.json" in r["error"]
+
+
+def test_a_fault_row_counts_the_unsafe_trials_and_those_where_the_mount_gave_way():
+    from retnav.nav.campaign import fault_row
+
+    def trial(force, slip, hit="False"):
+        return {"fault_reaction_s": "0.05", "fault_first_s": "1.0", "hit": hit,
+                "max_scleral_force_mN": str(force), "max_penetration_mm": "0.0",
+                "status": "reached", "max_mount_slip_mm": str(slip)}
+
+    trials = [trial(20.0, 0.0), trial(96.0, 0.4), trial(120.0, 3.0), trial(30.0, 0.0, "True")]
+    summary = {"n_goals": 4, "reached": 4, "landed": 3, "hits": 1, "max_scleral_force_mN": 120.0}
+    row = fault_row(summary, trials, 115.0, 1 / 15)
+    assert row["unsafe_trials"] == 2 and row["mount_gave_way_trials"] == 2
+    assert row["reaction_within_period"] and row["max_reaction_s"] == pytest.approx(0.05)
+    # a trials.csv of a release before the mount (no column): none gave way
+    old = [{k: v for k, v in t.items() if k != "max_mount_slip_mm"} for t in trials]
+    assert fault_row(summary, old, 115.0, 1 / 15)["mount_gave_way_trials"] == 0
