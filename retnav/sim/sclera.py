@@ -66,6 +66,12 @@ class Sclera:
                                                                                  axis=-1)
         return (mag * np.tanh(ds / cfg.friction_velocity_mm_s))[:, None] * axis
 
+    def _previous_t(self, t: np.ndarray) -> float:
+        """The time of the last offset seen (s); before the first, one sub-step back."""
+        if self._last_t is not None:
+            return self._last_t
+        return float(t[0] - (t[1] - t[0] if len(t) > 1 else 1.0))
+
     def forces(self, t: np.ndarray, p: np.ndarray, axis: np.ndarray, p_s: np.ndarray) -> np.ndarray:
         """True force vectors (n, 3) mN in the robot frame along a sub-step trace.
 
@@ -73,11 +79,8 @@ class Sclera:
         """
         e = rcm_offset(p, axis, p_s)
         prev_e = e[:1] if self._last_e is None else self._last_e[None]
-        prev_t = (
-            t[:1] - (t[1] - t[0] if len(t) > 1 else 1.0) if self._last_t is None else [self._last_t]
-        )
         e_all = np.concatenate([prev_e, e])
-        t_all = np.concatenate([np.asarray(prev_t, float), t])
+        t_all = np.concatenate([[self._previous_t(t)], t])
         de = np.diff(e_all, axis=0) / np.maximum(np.diff(t_all), 1e-9)[:, None]
         self._last_e, self._last_t = e[-1], float(t[-1])
         return self.cfg.stiffness_mN_per_mm * e + self.cfg.damping_mN_s_per_mm * de
@@ -103,8 +106,7 @@ class Sclera:
         t = np.asarray(t, float)
         e0 = rcm_offset(p, axis, p_s)
         e_prev = e0[0] - mount.slip if self._last_e is None else self._last_e
-        t_prev = t[0] - (t[1] - t[0] if len(t) > 1 else 1.0) if self._last_t is None \
-            else self._last_t
+        t_prev = self._previous_t(t)
         f, slips = np.empty_like(e0), np.empty_like(e0)
         for i in range(len(t)):
             dt = max(float(t[i] - t_prev), 1e-9)
