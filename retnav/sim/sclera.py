@@ -110,11 +110,11 @@ class Sclera:
         f, slips = np.empty_like(e0), np.empty_like(e0)
         for i in range(len(t)):
             dt = max(float(t[i] - t_prev), 1e-9)
-            a = axis[i]
-            g = (k + c / dt) * e0[i] - (c / dt) * e_prev
+            a, stiff = axis[i], k + c / dt  # A: the load's fall per mm of slip
+            g = stiff * e0[i] - (c / dt) * e_prev
             g = g - (g @ a) * a  # across the shaft: the mount yields only there
-            s = mount.yield_to(g, k + c / dt)
-            f[i] = g - (k + c / dt) * s
+            s = mount.yield_to(g, stiff)
+            f[i] = g - stiff * s
             slips[i] = s
             e_prev, t_prev = e0[i] - s, float(t[i])
         self._last_e, self._last_t = e_prev, t_prev
