@@ -124,6 +124,13 @@ class ModelConfig:
             wherever the tip is. Training reads them from the cache
             (``prepare.fovea_tip_factors``); navigation projects the encoders' tip with the
             calibrated camera.
+        shadow_plane_mm_per_px: null, or the frame's magnification (mm per native px at the
+            retina, the eye's ``optics.mm_per_px``): with light conditioning and tip views,
+            one more input plane per tip view holds, at each pixel, the height above the
+            retina that the tip would have if its shadow ended there (the pipe at horizontal
+            distance L and height H throws the shadow s = L h / (H - h) down +u of the
+            light-aligned view, so h = H s / (L + s)). The network then reads the height
+            where it finds the shadow's end instead of learning the scale s / h per eye.
         mask: goal layer of the early-fusion input, ``"gaussian"`` (default: a soft spot
             whose intensities keep the sub-pixel goal position) or ``"binary"`` (the paper's
             binary disc; the goal is quantised to whole pixels of the resized input).
@@ -173,6 +180,7 @@ class ModelConfig:
     fovea_align: str = "none"
     light_cond: bool = False
     fovea_tip_factors: list[int] = field(default_factory=list)
+    shadow_plane_mm_per_px: float | None = None
     frame_hw: list[int] = field(default_factory=lambda: [480, 640])
 
     def input_spec(self) -> dict[str, Any]:
@@ -230,6 +238,14 @@ class ModelConfig:
         if len(self.fovea_tip_factors) and self.fusion != "fovea":
             raise ConfigError("model.fovea_tip_factors", self.fovea_tip_factors,
                               "[] unless model.fusion='fovea'")
+        check.optional("model.shadow_plane_mm_per_px", self.shadow_plane_mm_per_px,
+                       check.number, 1e-4, 1.0, lo_open=True, unit=" mm/px, or null (no plane)")
+        if self.shadow_plane_mm_per_px is not None and not (
+                self.light_cond and len(self.fovea_tip_factors)):
+            raise ConfigError("model.shadow_plane_mm_per_px", self.shadow_plane_mm_per_px,
+                              "null unless model.light_cond=true and model.fovea_tip_factors "
+                              "is not empty (the plane is drawn around the tip, from the "
+                              "light's pose)")
         hw = list(self.frame_hw)
         if len(hw) != 2 or not all(check.is_number(v) and isinstance(v, int) and v >= 16
                                    for v in hw):

@@ -266,7 +266,8 @@ class FoveaNet(GoalNet):
     hold the light pipe relative to the tip (``light`` (B, 3),
     :func:`retnav.data.transforms.light_geometry`), which sets how far the shadow moves per
     mm of height. With ``fovea_tip_factors`` the views centred on the tip follow the goal's
-    (K counts both).
+    (K counts both), and with ``shadow_plane_mm_per_px`` one more plane per tip view holds the
+    height that a shadow ending at each pixel would mean (:meth:`_shadow_planes`).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -275,7 +276,16 @@ class FoveaNet(GoalNet):
         self.frame_h: float = float(cfg.frame_hw[0])
         self.frame_w: float = float(cfg.frame_hw[1])
         self.light_cond: bool = bool(cfg.light_cond)
-        self.backbone = _resnet18_trunk(3 * self.n_levels + 2 + (3 if self.light_cond else 0))
+        mmpp = cfg.shadow_plane_mm_per_px
+        self.shadow_plane: bool = mmpp is not None
+        s = int(cfg.input_size)
+        tip = [float(f) for f in cfg.fovea_tip_factors] if self.shadow_plane else []
+        # (K_tip, S) mm down +u from the tip, which sits at the centre of its views.
+        u = torch.arange(s, dtype=torch.float32) - 0.5 * (s - 1)
+        self.register_buffer("shadow_u_mm", torch.stack(
+            [u * (f * float(mmpp or 0.0)) for f in tip]) if tip else torch.zeros(0, s))
+        n_in = 3 * self.n_levels + 2 + (3 if self.light_cond else 0) + len(tip)
+        self.backbone = _resnet18_trunk(n_in)
         self.head_x = nn.Linear(512, self.n_bins[0])
         self.head_y = nn.Linear(512, self.n_bins[1])
         self.head_z = nn.Linear(512, self.n_bins[2])
@@ -300,13 +310,33 @@ class FoveaNet(GoalNet):
                 raise ValueError("this network is light-conditioned (model.light_cond): give "
                                  "light (B, 3), retnav.data.transforms.light_geometry")
             lt = light.to(torch.float32).view(b, 3, 1, 1).expand(b, 3, s, s)
-            x = torch.cat([rgb, planes, lt], dim=1)
+            if self.shadow_plane:
+                x = torch.cat([rgb, planes, lt, self._shadow_planes(light, s)], dim=1)
+            else:
+                x = torch.cat([rgb, planes, lt], dim=1)
         else:
             x = torch.cat([rgb, planes], dim=1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         f = self.backbone(x)
         return self.head_x(f), self.head_y(f), self.head_z(f)
+
+    def _shadow_planes(self, light: Tensor, s: int) -> Tensor:
+        """The height hypothesis per tip view: light (B, 3) (L / 10, H / 10, log(L / H))
+        -> (B, K_tip, S, S), h / 2 mm at each pixel (constant along v).
+
+        A shadow ending s mm down +u of the tip means h = H s / (L + s) above a flat retina;
+        up +u (s < 0, toward the pipe) no shadow can end, and the plane continues the
+        small-h slope H s / L so that it stays monotone. Clipped to [-2, 4] mm.
+        """
+        b = light.shape[0]
+        lt = light.to(torch.float32)
+        big_l = torch.clamp(lt[:, 0] * 10.0, min=0.1).view(b, 1, 1)
+        big_h = torch.clamp(lt[:, 1] * 10.0, min=0.1).view(b, 1, 1)
+        u = self.shadow_u_mm.unsqueeze(0)  # (1, K_tip, S)
+        ahead = big_h * u / (big_l + torch.clamp(u, min=0.0))
+        h = torch.clamp(ahead, min=-2.0, max=4.0) * 0.5  # (B, K_tip, S)
+        return h.unsqueeze(2).expand(b, h.shape[1], s, s)
 
     def graph_logits(self, image: Tensor, goal_px: Tensor,
                      light: Optional[Tensor] = None) -> Logits:  # noqa: UP045

@@ -218,6 +218,51 @@ def test_light_conditioned_net_reads_its_planes_and_needs_them() -> None:
     assert not torch.allclose(a[2], b[2])
 
 
+def test_shadow_plane_inverts_the_shadow_law_and_exports(tmp_path) -> None:
+    """The tip views' height plane: a shadow s mm down +u of the tip means the height h with
+    s = L h / (H - h), the plane rises monotonically with u, is flat along v, and the exported
+    graphs carry it (parity) and read it (a light pose that changes only L moves the logits)."""
+    from retnav.model.export import export_model, read_sidecar
+    from retnav.model.module import RetNavModule
+    from retnav.model.net import build_net
+
+    with pytest.raises(ConfigError, match="shadow_plane_mm_per_px"):
+        ModelConfig(fusion="fovea", input_size=32, fovea_align="light", light_cond=True,
+                    shadow_plane_mm_per_px=0.025).validate()  # no tip views to draw it in
+    with pytest.raises(ConfigError, match="shadow_plane_mm_per_px"):
+        ModelConfig(fusion="fovea", input_size=32, fovea_align="light", light_cond=True,
+                    fovea_tip_factors=[1], shadow_plane_mm_per_px=0.0).validate()
+    cfg = ModelConfig(fusion="fovea", input_size=32, fovea_factors=[1, 2, 4],
+                      fovea_align="light", light_cond=True, fovea_tip_factors=[1, 2],
+                      shadow_plane_mm_per_px=0.025)
+    net = build_net(cfg).eval()
+    big_l, big_h = 5.0, 8.0
+    light = torch.from_numpy(light_geometry(np.zeros((1, 3)), np.array([big_l, 0.0, big_h])))
+    p = net._shadow_planes(light, 32)
+    assert p.shape == (1, 2, 32, 32) and torch.equal(p[:, :, 0], p[:, :, 17])
+    for k, f in enumerate((1, 2)):
+        row = p[0, k, 0].double() * 2.0  # mm
+        s_mm = (torch.arange(32, dtype=torch.float64) - 15.5) * (f * 0.025)
+        ahead = s_mm > 0
+        assert torch.allclose(big_l * row[ahead] / (big_h - row[ahead]), s_mm[ahead],
+                              atol=1e-5)
+        assert torch.allclose(row[~ahead], big_h * s_mm[~ahead] / big_l, atol=1e-5)
+        assert bool((row.diff() > 0).all())
+    module = RetNavModule(cfg).eval()
+    art = export_model(module, tmp_path / "art", cache_manifest_hash=None)
+    meta = read_sidecar(art)
+    assert meta["model_config"]["shadow_plane_mm_per_px"] == 0.025
+    assert max(meta["parity_max_abs"]["onnx"].values()) <= 1e-4
+    views = torch.randint(0, 256, (2, 5, 32, 32, 3), dtype=torch.uint8)
+    g = torch.tensor([[100.0, 100.0], [500.0, 400.0]])
+    lt = torch.tensor([[0.5, 0.8, np.log(5 / 8)]] * 2)
+    with torch.no_grad():
+        a = net(views, g, lt)
+        net.shadow_u_mm.mul_(2.0)  # the same inputs, a plane for twice the magnification
+        b = net(views, g, lt)
+    assert not torch.allclose(a[2], b[2])
+
+
 def test_light_conditioned_artifact_reads_the_pipe_and_the_encoders_tip(tmp_path) -> None:
     from retnav.model.export import export_model, load_predictor, read_sidecar
     from retnav.model.module import RetNavModule
@@ -473,6 +518,8 @@ def test_tiny_fovea_train_export_evaluate_navigate(tiny_fovea_cache, tmp_path) -
                          "model.input_size=32", "model.fovea_align=light",
                          f"model.light_cond={str(light_cond).lower()}",
                          f"model.fovea_tip_factors={'[1]' if light_cond else '[]'}",
+                         # and the tip view's height plane (its export parity is checked)
+                         f"model.shadow_plane_mm_per_px={0.022 if light_cond else 'null'}",
                          "trainer.max_epochs=1",
                          "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
                          "data.batch_size=8", "eval_max_samples=20", "data.val_fraction=0.34"])
