@@ -42,7 +42,7 @@ import torch
 from torch import Tensor, nn
 
 import retnav
-from retnav.atomic import atomic_write_text
+from retnav.atomic import atomic_write_text, locked
 from retnav.data.bins import BinSpec
 from retnav.errors import ConfigError, DataError
 from retnav.model.config import BACKENDS, ModelConfig
@@ -607,17 +607,29 @@ def update_sidecar(path: str | os.PathLike, *, val_error_table: Mapping[str, Any
     Returns:
         the sidecar path. The model files are not touched, so their SHA-256 still match.
     """
-    meta = read_sidecar(path)
-    sc = Path(meta.pop("_sidecar_path"))
-    if val_error_table is not None:
-        meta["val_error_table"] = _json_table("val_error_table", val_error_table)
-    if sigma2_table is not None:
-        s2 = _json_table("sigma2_table", sigma2_table)
-        _check_sigma2(s2)
-        meta["sigma2_table"] = s2
-    if evaluation is not None:
-        meta["evaluation"] = _json_table("evaluation", evaluation)
-    return write_sidecar(sc, meta)
+    with sidecar_update(path) as meta:
+        if val_error_table is not None:
+            meta["val_error_table"] = _json_table("val_error_table", val_error_table)
+        if sigma2_table is not None:
+            s2 = _json_table("sigma2_table", sigma2_table)
+            _check_sigma2(s2)
+            meta["sigma2_table"] = s2
+        if evaluation is not None:
+            meta["evaluation"] = _json_table("evaluation", evaluation)
+    return Path(meta["_sidecar_path"])
+
+
+@contextlib.contextmanager
+def sidecar_update(path: str | os.PathLike) -> Iterator[dict[str, Any]]:
+    """Read an artifact's sidecar, let the block change it, and write it back atomically, all
+    under the sidecar's lock: an evaluation and a quantization finishing at the same time
+    both keep their entries. Nothing is written if the block raises. The dict keeps
+    ``_sidecar_path`` (it is not written)."""
+    sc = Path(read_sidecar(path)["_sidecar_path"])  # a missing sidecar is refused, unlocked
+    with locked(sc):
+        meta = read_sidecar(sc)
+        yield meta
+        write_sidecar(sc, {k: v for k, v in meta.items() if k != "_sidecar_path"})
 
 
 def write_sidecar(sc: str | os.PathLike, meta: Mapping[str, Any]) -> Path:

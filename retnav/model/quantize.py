@@ -35,7 +35,7 @@ from retnav.model.export import (
     ort_session,
     read_sidecar,
     sha256_file,
-    write_sidecar,
+    sidecar_update,
 )
 
 INT8_FILE = LOAD_FILE_NAMES["onnx_int8"]
@@ -194,12 +194,11 @@ def quantize_artifact(artifact: str | os.PathLike, cache_dir: str | None = None,
 def record_int8(artifact: str | os.PathLike, entry: dict[str, Any]) -> Path:
     """Name the artifact's ``model.int8.onnx`` (path, SHA-256, bytes) in its sidecar, with
     how it was made (``entry``, JSON), atomically; returns the sidecar path."""
-    meta = read_sidecar(artifact)
-    sc = Path(meta.pop("_sidecar_path"))
-    dst = sc.parent / INT8_FILE
-    if not dst.is_file():
-        raise DataError(f"{dst}: no int8 graph to record (write it with quantize_onnx)")
-    meta["files"]["onnx_int8"] = {"path": INT8_FILE, "sha256": sha256_file(dst),
-                                  "bytes": dst.stat().st_size}
-    meta["quantization"] = entry
-    return write_sidecar(sc, meta)
+    with sidecar_update(artifact) as meta:
+        dst = Path(meta["_sidecar_path"]).parent / INT8_FILE
+        if not dst.is_file():
+            raise DataError(f"{dst}: no int8 graph to record (write it with quantize_onnx)")
+        meta["files"]["onnx_int8"] = {"path": INT8_FILE, "sha256": sha256_file(dst),
+                                      "bytes": dst.stat().st_size}
+        meta["quantization"] = entry
+    return Path(meta["_sidecar_path"])

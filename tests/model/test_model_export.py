@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -228,3 +229,40 @@ def test_onnx_sessions_run_on_torchs_thread_count(tmp_path):
             assert ort_session(str(path)).get_session_options().intra_op_num_threads == n
     finally:
         torch.set_num_threads(before)
+
+
+def test_sidecar_updates_at_the_same_time_keep_each_others_entries(tmp_path, monkeypatch):
+    # An evaluation and a quantization finishing together each read, change and write the
+    # sidecar; a slow write makes the two reads overlap, which without the lock loses one.
+    import threading
+
+    import retnav.model.export as ex
+
+    art = export_model(_peaky("early"), tmp_path / "a", cache_manifest_hash=None,
+                       formats=("torchscript",))
+    slow_write = ex.write_sidecar
+
+    def write(sc, meta):
+        time.sleep(0.3)
+        return slow_write(sc, meta)
+
+    monkeypatch.setattr(ex, "write_sidecar", write)
+
+    def quantized() -> None:
+        with ex.sidecar_update(art) as meta:
+            meta["quantization"] = {"by": "thread"}
+
+    threads = [threading.Thread(target=ex.update_sidecar, args=(art,),
+                                kwargs={"evaluation": {"by": "thread"}}),
+               threading.Thread(target=quantized)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    meta = read_sidecar(art)
+    assert meta["evaluation"] == {"by": "thread"} == meta["quantization"]
+    assert "_sidecar_path" not in json.loads(Path(meta["_sidecar_path"]).read_text())
+    with pytest.raises(DataError, match="sidecar not found"):  # refused before any lock file
+        with ex.sidecar_update(tmp_path / "nowhere"):
+            pass
+    assert not (tmp_path / "nowhere").exists()
