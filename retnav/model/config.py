@@ -142,6 +142,10 @@ class ModelConfig:
         decode: ``"expectation"`` (softmax mean: sub-bin precision) or ``"argmax"``.
         label_sigma_bins: 0 = the paper's one-hot cross-entropy; > 0 = a Gaussian soft target
             of that many bins' sigma centred on the continuous label d.
+        loss_weights: weights of the X, Y and Z cross-entropies in the training loss (the
+            paper sums them: [1, 1, 1]). The heads are separate, so a weight shifts only the
+            shared backbone's effort between the axes (and the loss's scale, which AdamW
+            mostly undoes); the validation loss stays the plain sum.
         lr: peak learning rate of AdamW.
         weight_decay: AdamW decoupled weight decay (not applied to norms and biases).
         schedule: ``"cosine"`` (linear warm-up then cosine), ``"onecycle"``, ``"constant"``, or
@@ -169,6 +173,7 @@ class ModelConfig:
     late_fourier: int = 4
     decode: str = "expectation"
     label_sigma_bins: float = 0.0
+    loss_weights: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     lr: float = 1e-3
     weight_decay: float = 1e-4
     schedule: str = "cosine"
@@ -214,6 +219,11 @@ class ModelConfig:
         check.integer("model.late_fourier", self.late_fourier, lo=0)
         check.choice("model.decode", self.decode, DECODES)
         check.nonneg("model.label_sigma_bins", self.label_sigma_bins, " bins (0 = one-hot)")
+        w = self.loss_weights
+        if not (isinstance(w, list | tuple) and len(w) == 3
+                and all(check.is_number(v) and 0.0 < v <= 100.0 for v in w)):
+            raise ConfigError("model.loss_weights", w,
+                              "three weights in (0, 100] for X, Y and Z, e.g. [1, 1, 1]")
         check.positive("model.lr", self.lr)
         check.nonneg("model.weight_decay", self.weight_decay)
         check.choice("model.schedule", self.schedule, SCHEDULES)

@@ -156,7 +156,8 @@ class RetNavModule(L.LightningModule):
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
-        """Sum of the three cross-entropies on one batch; logs ``train/loss`` etc."""
+        """The three cross-entropies on one batch, summed with ``model.loss_weights``; logs
+        ``train/loss`` etc."""
         self._check_batch(batch)
         g = batch["goal_px"]
         w, h = self.goal_extent
@@ -173,7 +174,7 @@ class RetNavModule(L.LightningModule):
             )
         logits = self._logits(batch["image"], g, batch.get("light"))
         ce = self.losses(logits, batch["y"], batch.get("d"))
-        loss = ce.sum()
+        loss = (ce * ce.new_tensor(self.cfg.loss_weights)).sum()
         bsz = int(g.shape[0])
         # The per-step loss is rank-local (no per-step collective); the epoch means of the
         # per-axis cross-entropies are reduced over ranks once, at the end of the epoch.

@@ -94,6 +94,31 @@ def test_gradient_flows_to_every_parameter() -> None:
         assert sum(float(p.grad.abs().sum()) for p in m.parameters()) > 0
 
 
+@pytest.mark.filterwarnings("ignore:You are trying to")  # training_step without a Trainer
+def test_loss_weights_scale_each_axis_and_nothing_else() -> None:
+    # The heads are separate: the Z head's gradient scales exactly with Z's weight, the X
+    # head's with X's, and the logged loss is the weighted sum of the per-axis losses.
+    from retnav.errors import ConfigError
+
+    for bad in ([1.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, float("nan")]):
+        with pytest.raises(ConfigError, match="loss_weights"):
+            ModelConfig(input_size=S, loss_weights=bad).validate()
+    grads = {}
+    for w in ([1.0, 1.0, 1.0], [0.5, 1.0, 3.0]):
+        torch.manual_seed(0)
+        cfg = ModelConfig(input_size=S, loss_weights=w)
+        m = RetNavModule(cfg).eval()  # eval: batch norm does not update between the two
+        b = _batch(Synthetic(4, 0, cfg))
+        loss = m.training_step(b, 1)
+        assert float(loss) == pytest.approx(float((m.losses(m(b["image"], b["goal_px"]),
+                                                            b["y"]) * torch.tensor(w)).sum()))
+        loss.backward()
+        grads[w[2]] = (m.net.head_x.weight.grad.clone(), m.net.head_z.weight.grad.clone())
+    (gx1, gz1), (gx3, gz3) = grads[1.0], grads[3.0]
+    assert torch.allclose(gz3, 3.0 * gz1, rtol=1e-4, atol=1e-8)
+    assert torch.allclose(gx3, 0.5 * gx1, rtol=1e-4, atol=1e-8)
+
+
 def test_warmup_cosine_schedule_shape() -> None:
     f = WarmupCosine(total=100, warmup=10, min_frac=0.01)
     vals = np.array([f(i) for i in range(101)])
