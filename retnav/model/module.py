@@ -82,6 +82,9 @@ class RetNavModule(L.LightningModule):
         self.bins = self.cfg.bin_spec()
         self.last_tag = f"last{self.cfg.last_mm:g}mm"
         self._sigma_mm = self.cfg.label_sigma_bins * self.cfg.bin_width_mm
+        # Once, not per step; not persistent, so checkpoints keep their keys.
+        self.register_buffer("_loss_w", torch.tensor(self.cfg.loss_weights, dtype=torch.float32),
+                             persistent=False)
         self._bad_goals = torch.zeros((), dtype=torch.long)
         self._val: dict[str, Tensor] = {}
 
@@ -174,7 +177,7 @@ class RetNavModule(L.LightningModule):
             )
         logits = self._logits(batch["image"], g, batch.get("light"))
         ce = self.losses(logits, batch["y"], batch.get("d"))
-        loss = (ce * ce.new_tensor(self.cfg.loss_weights)).sum()
+        loss = (ce * self._loss_w).sum()
         bsz = int(g.shape[0])
         # The per-step loss is rank-local (no per-step collective); the epoch means of the
         # per-axis cross-entropies are reduced over ranks once, at the end of the epoch.

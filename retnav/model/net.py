@@ -279,11 +279,11 @@ class FoveaNet(GoalNet):
         mmpp = cfg.shadow_plane_mm_per_px
         self.shadow_plane: bool = mmpp is not None
         s = int(cfg.input_size)
-        tip = [float(f) for f in cfg.fovea_tip_factors] if self.shadow_plane else []
+        tip = [float(f) * float(mmpp) for f in cfg.fovea_tip_factors] if mmpp is not None else []
         # (K_tip, S) mm down +u from the tip, which sits at the centre of its views.
         u = torch.arange(s, dtype=torch.float32) - 0.5 * (s - 1)
-        self.register_buffer("shadow_u_mm", torch.stack(
-            [u * (f * float(mmpp or 0.0)) for f in tip]) if tip else torch.zeros(0, s))
+        self.register_buffer("shadow_u_mm", torch.stack([u * mm for mm in tip]) if tip
+                             else torch.zeros(0, s))
         n_in = 3 * self.n_levels + 2 + (3 if self.light_cond else 0) + len(tip)
         self.backbone = _resnet18_trunk(n_in)
         self.head_x = nn.Linear(512, self.n_bins[0])
