@@ -8,13 +8,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_import_contracts_are_kept(capsys) -> None:
-    from importlinter.cli import lint_imports  # a missing dev extra fails here, loudly
+def test_import_contracts_are_kept() -> None:
+    import subprocess
+    import sys
 
-    code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True,
-                        no_logo=True)
-    out = capsys.readouterr().out
-    assert code == 0, out
+    import importlinter  # noqa: F401  (a missing dev extra fails here, loudly)
+
+    # In its own process: lint_imports calls logging.config.dictConfig, whose default disables
+    # every logger that exists, so a later test on this worker would capture no warnings.
+    run = subprocess.run(
+        [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports; "
+         f"sys.exit(lint_imports(config_filename={str(ROOT / 'pyproject.toml')!r}, "
+         "no_cache=True, no_logo=True))"],
+        capture_output=True, text=True, timeout=300)
+    out = run.stdout + run.stderr
+    assert run.returncode == 0, out
     assert "3 kept, 0 broken" in out, out
 
 

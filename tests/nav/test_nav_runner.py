@@ -235,17 +235,9 @@ def test_a_network_of_another_eye_kind_is_refused(tmp_path) -> None:
     Navigator(app, _StubNetwork({"cache_eye_kinds": ["intact", "open_sky"]}))
 
 
-def test_the_eye_kind_override_and_a_sidecar_without_kinds_warn(tmp_path, caplog,
-                                                               monkeypatch) -> None:
+def test_the_eye_kind_override_and_a_sidecar_without_kinds_warn(tmp_path, caplog) -> None:
     import logging
 
-    # Whatever an earlier test on this worker did to logging (a library's dictConfig disables
-    # the loggers that exist; `make test` runs the tests in no fixed order), this one reads
-    # the runner's own warnings.
-    runner_log = logging.getLogger("retnav.nav.runner")
-    monkeypatch.setattr(runner_log, "disabled", False)
-    monkeypatch.setattr(runner_log, "propagate", True)
-    monkeypatch.setattr(logging.root.manager, "disable", logging.NOTSET)
     app = _network_app(tmp_path, "predictor.allow_eye_kind_mismatch=true")
     with caplog.at_level(logging.WARNING, logger="retnav.nav.runner"):
         Navigator(app, _StubNetwork({"cache_eye_kinds": ["open_sky"]}))
