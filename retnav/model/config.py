@@ -219,11 +219,8 @@ class ModelConfig:
         check.integer("model.late_fourier", self.late_fourier, lo=0)
         check.choice("model.decode", self.decode, DECODES)
         check.nonneg("model.label_sigma_bins", self.label_sigma_bins, " bins (0 = one-hot)")
-        w = self.loss_weights
-        if not (isinstance(w, list | tuple) and len(w) == 3
-                and all(check.is_number(v) and 0.0 < v <= 100.0 for v in w)):
-            raise ConfigError("model.loss_weights", w,
-                              "three weights in (0, 100] for X, Y and Z, e.g. [1, 1, 1]")
+        for w in check.vector("model.loss_weights", self.loss_weights, 3, " (X, Y, Z)"):
+            check.number("model.loss_weights", w, 0.0, 100.0, lo_open=True)
         check.positive("model.lr", self.lr)
         check.nonneg("model.weight_decay", self.weight_decay)
         check.choice("model.schedule", self.schedule, SCHEDULES)
